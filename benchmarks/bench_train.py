@@ -38,7 +38,6 @@ def max_rss_mib() -> float:
 
 
 def measure(backbone: str, batch: int, steps: int, device: str, threads: int | None, run_dir: str) -> dict:
-    from torch.utils.data import DataLoader
 
     from ssd6d.data.augment import PhotometricAugment
     from ssd6d.loss import SSD6DLoss
@@ -58,7 +57,7 @@ def measure(backbone: str, batch: int, steps: int, device: str, threads: int | N
     batch_data = collate(random_samples(batch, size))
     collate_s = time.perf_counter() - started
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-4)
-    trainer = Trainer(model, SSD6DLoss(), optimizer, None, PhotometricAugment(), DataLoader([]), None,
+    trainer = Trainer(model, SSD6DLoss(), optimizer, None, PhotometricAugment(), None, None,
                       model.priors(size), context, run_dir, {}, {}, TrainSettings(progress=False))
     rss_built = max_rss_mib()
     times = []

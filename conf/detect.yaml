@@ -25,7 +25,8 @@ infer:
   pre_nms_top_k: 1000
   top_views: 3
   top_inplanes: 3
-  off_axis: false        # true only for networks trained on labels relative to the viewing ray
+  off_axis: true         # networks are trained on ray-relative labels; false only for old
+                         # checkpoints trained on on-axis labels
   box_fit_iterations: 3
   z_ref: 0.5
   cache_dir: ~/.cache/ssd6d   # reference tables; null = no cache

@@ -1,5 +1,7 @@
 # python -m ssd6d.synth dataset_root=/path/to/bop/lmo out_dir=data/synth_lmo num_images=20000 workers=2
 # Renders the dataset's CAD models at random poses over background photos into a BOP-format dataset.
+# Poses are sampled as the picture shows them: the ray-relative pose R_rel (view, in-plane) in range at
+# view_level, then the position t, and R = R_ray(t) @ R_rel (see ssd6d/data/synth.py).
 defaults:
   - _self_
 
@@ -23,6 +25,7 @@ scene:
   max_objects: 4
   distance_range: [0.35, 1.5]
   hemisphere: true
+  view_level: 3          # ray-relative labels are guaranteed in the in-plane range at this view-sphere level
   inplane_min_deg: -45.0
   inplane_max_deg: 45.0
   inplane_step_deg: 5.0

@@ -5,7 +5,7 @@
 # torchrun --nproc_per_node=2 -m ssd6d.train +exp=demo         DistributedDataParallel (gloo on CPU, nccl on GPU)
 # python -m ssd6d.train +exp=demo resume=runs/<time>           continue a run (a run directory or a .pt file)
 defaults:
-  - data: online
+  - data: composed
   - model: small
   - loss: ssd6d
   - optim: adam

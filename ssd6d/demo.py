@@ -41,12 +41,10 @@ def run_demo(overrides: list[str]) -> dict:
     run_dir = Path(demo_config(overrides).demo.run_dir or f"runs/demo/{time.strftime('%Y-%m-%d_%H-%M-%S')}")
     run_dir = run_dir.resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
-    # Training images are rendered once into the run directory and reused every epoch: on two CPU cores
-    # rendering afresh each step would take as long as the training itself.
-    cfg = demo_config(["data=pregenerated", f"data.folder={run_dir / 'train_data'}", *overrides])
+    cfg = demo_config(overrides)
     started = time.perf_counter()
 
-    print(f"[1/4] rendering {cfg.data.num_images} training scenes, then training the small backbone "
+    print(f"[1/4] rendering the view bank (cached), then training {cfg.model.backbone} on composed scenes "
           f"({cfg.train.steps} steps, at most {cfg.train.max_minutes} min)")
     train(cfg, run_dir)
 

@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
 from ssd6d.pipeline import test_checkpoint
-from ssd6d.training.batches import CollateWithTargets, training_loader, validation_loader
+from ssd6d.training.batches import CollateWithTargets, validation_loader
 from ssd6d.training.checkpoints import resume_checkpoint_path
 from ssd6d.training.distributed import (
     barrier,
@@ -74,8 +74,8 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
 
         settings = TrainSettings(**cfg.train)
         collate = CollateWithTargets(priors)
-        train_loader = training_loader(data.train_dataset(), collate, settings.batch_size, settings.num_workers,
-                                       cfg.seed, context.rank, context.world_size)
+        train_batches = data.train_batches(collate, settings.batch_size, settings.num_workers, context.rank,
+                                           context.world_size, context.device)
         val_loader = (validation_loader(data.val_dataset(), collate, settings.batch_size, settings.num_workers)
                       if context.is_main else None)
 
@@ -83,7 +83,7 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         optimizer = instantiate(cfg.optim.optimizer)([p for p in model.parameters() if p.requires_grad])
         scheduler = instantiate(cfg.optim.scheduler)(optimizer) if cfg.optim.scheduler is not None else None
         trainer = Trainer(model, instantiate(cfg.loss), optimizer, scheduler, instantiate(cfg.augment, _convert_="all"),
-                          train_loader, val_loader, priors, context, run_dir, model_config, data.meta, settings)
+                          train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings)
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))
         torch.manual_seed(cfg.seed + 7919 * context.rank + trainer.step)  # augmentation differs per rank and step

@@ -7,8 +7,7 @@ defaults:
 data:
   root: ${ssd6d_demo_root:}
   obj_ids: [1, 9, 11]    # ape, duck, glue (symmetric): in LM-O and in the shipped demo models
-  num_images: 2048       # pre-rendered once by the demo (about 2 min), reused every epoch
-  val_images: 48
+  val_images: 48         # full 3D renders (training batches are composed from the view bank)
   width: 160
   height: 120
   view_level: 1
@@ -34,7 +33,7 @@ optim:
 train:
   steps: 2500
   batch_size: 8
-  num_workers: 1        # the images are pre-rendered: one loader process is enough
+  num_workers: 1        # renders the validation scenes (training batches are composed in this process)
   log_every: 10
   val_every: 250
   checkpoint_every: 250
@@ -51,4 +50,5 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
     top_views: 3
     top_inplanes: 3
     box_fit_iterations: 3
+    off_axis: true       # the labels are ray-relative
     cache_dir: null

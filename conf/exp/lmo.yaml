@@ -20,4 +20,5 @@ test:
   infer:                 # as conf/detect.yaml's infer group
     score_threshold: 0.3
     top_k: 20
+    off_axis: true       # the labels are ray-relative
 

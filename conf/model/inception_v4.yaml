@@ -4,5 +4,6 @@ backbone: inception_v4
 image_size: 299
 pretrained: false        # true = timm's ImageNet weights (download), or a path to a timm state dict
 freeze_backbone: false
+trainable_stages: 0      # with freeze_backbone: the last k timm stages still train
 aspect_ratios: null
 scales: null

@@ -4,5 +4,6 @@ backbone: mobilenetv3_small_100    # or resnet18
 image_size: 160
 pretrained: false        # true = timm's ImageNet weights (download), or a path to a timm state dict
 freeze_backbone: false   # true = train only the extra layers and heads
+trainable_stages: 0      # with freeze_backbone: the last k timm stages still train
 aspect_ratios: null      # null = SSD300's per-map ratios
 scales: null             # null = linear 0.1..0.9

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 from PIL import Image
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
@@ -60,7 +61,8 @@ class BackgroundPool:
     def __len__(self) -> int:
         return len(self._images) if self._images is not None else len(self._paths)
 
-    def _image(self, index: int) -> np.ndarray:
+    def photo(self, index: int) -> np.ndarray:
+        """Photo ``index`` as (H, W, 3) uint8 RGB."""
         if self._images is not None:
             return self._images[index]
         with Image.open(self._paths[index]) as im:
@@ -71,7 +73,7 @@ class BackgroundPool:
 
         Returns ``(height, width, 3)`` uint8.
         """
-        image = self._image(int(rng.integers(len(self))))
+        image = self.photo(int(rng.integers(len(self))))
         h, w = image.shape[:2]
         scale = max(width / w, height / h) * rng.uniform(*self.scale_range)
         new_w, new_h = max(width, round(w * scale)), max(height, round(h * scale))
@@ -79,3 +81,20 @@ class BackgroundPool:
         x0 = int(rng.integers(new_w - width + 1))
         y0 = int(rng.integers(new_h - height + 1))
         return np.ascontiguousarray(resized[y0 : y0 + height, x0 : x0 + width])
+
+
+def background_tensor(pool: BackgroundPool, side: int, max_images: int = 256, seed: int = 0) -> torch.Tensor:
+    """Up to ``max_images`` photos of ``pool`` (a seeded random choice when it holds more), each centre-cropped
+    to a square and resized to ``side``: (P, 3, side, side) uint8, for ``ssd6d.data.compose`` to crop on the
+    training device."""
+    count = min(len(pool), max_images)
+    chosen = np.random.default_rng(seed).permutation(len(pool))[:count] if len(pool) > count else range(count)
+    squares = []
+    for index in chosen:
+        image = pool.photo(int(index))
+        h, w = image.shape[:2]
+        s = min(h, w)
+        y0, x0 = (h - s) // 2, (w - s) // 2
+        square = Image.fromarray(image[y0 : y0 + s, x0 : x0 + s]).resize((side, side), Image.BILINEAR)
+        squares.append(torch.from_numpy(np.asarray(square).copy()).permute(2, 0, 1))
+    return torch.stack(squares)

@@ -6,11 +6,17 @@ intrinsics are scaled the same way, so training renders and real images resized 
     image     (3, S, S) float RGB in [0, 1]
     boxes     (M, 4) xyxy pixels of the visible part, in S x S pixels
     labels    (M,) long class index 1..C (0 is background): position of obj_id in ``labeler.obj_ids`` + 1
-    views     (M,) long, inplanes (M,) long: symmetry-aware nearest (view, in-plane) labels
+    views     (M,) long, inplanes (M,) long: symmetry-aware nearest (view, in-plane) labels of the
+              ray-relative pose ``R_ray(t)^T @ R`` (``PoseLabeler``)
     obj_ids   (M,) long; R (M, 3, 3); t (M, 3) metres; K (3, 3) scaled to S x S
     scene_id, im_id: ints
 
 Instances without visible pixels or below ``min_visib_fract`` are left out.
+
+Labels are ray-relative: a convolutional head sees appearance, not image position, and an object at ``t``
+looks like the on-axis object with the pose ``R_ray(t)^T @ R`` (``ssd6d.geometry.rotation``), so that pose
+is labelled; inference applies the off-axis correction (``ssd6d.infer.pool``, ``off_axis=True``).
+Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera, boxes xyxy pixels.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from torch.utils.data import Dataset
 
 from ssd6d.data.bop import GtInstance, ObjectModel, load_frames
 from ssd6d.data.synth import SceneGenerator
+from ssd6d.geometry.rotation import ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetric_view_mask, symmetry_rotations
 from ssd6d.geometry.views import inplane_angles, view_sphere
 
@@ -71,17 +78,29 @@ class PoseLabeler:
         """(C, V) bool: the views each class can be labelled with (all of them for asymmetric objects)."""
         return torch.stack([symmetric_view_mask(self.views, self.sym_rotations[o]) for o in self.obj_ids])
 
-    def __call__(self, obj_ids, R) -> tuple[torch.Tensor, torch.Tensor]:
-        """Labels of M poses: obj_ids (M,), R (M, 3, 3) -> view indices (M,), in-plane indices (M,)."""
+    def __call__(self, obj_ids, R, t) -> tuple[torch.Tensor, torch.Tensor]:
+        """Labels of M poses: obj_ids (M,), R (M, 3, 3), t (M, 3) -> view indices (M,), in-plane indices (M,).
+
+        The labelled pose is the ray-relative one, ``R_ray(t)^T @ R`` (module docstring): ``t`` is
+        required, so that no caller labels the pose relative to the optical axis by accident.
+        """
         R = torch.as_tensor(np.asarray(R), dtype=torch.float64).reshape(-1, 3, 3)
+        t = torch.as_tensor(np.asarray(t), dtype=torch.float64).reshape(-1, 3)
+        if len(t) != len(R):
+            raise ValueError(f"PoseLabeler got {len(R)} rotations but {len(t)} translations")
+        behind = (~(t[:, 2] > 0)).nonzero().flatten()
+        if len(behind):
+            raise ValueError(
+                f"PoseLabeler needs objects in front of the camera (t_z > 0 metres), got t[{int(behind[0])}] = "
+                f"{t[behind[0]].tolist()}"
+            )
+        R = ray_relative_rotation(_orthonormalise(R), t) if len(R) else R
         views = torch.zeros(len(R), dtype=torch.long)
         inplanes = torch.zeros(len(R), dtype=torch.long)
         obj_ids = np.asarray(obj_ids, dtype=np.int64).reshape(-1)
         for obj_id in np.unique(obj_ids):  # one batched call per object, not per instance
             rows = torch.from_numpy(np.nonzero(obj_ids == obj_id)[0])
-            label = assign_view_inplane(
-                _orthonormalise(R[rows]), self.views, self.inplanes, self.sym_rotations[int(obj_id)]
-            )
+            label = assign_view_inplane(R[rows], self.views, self.inplanes, self.sym_rotations[int(obj_id)])
             views[rows], inplanes[rows] = label.view_idx, label.inplane_idx
         return views, inplanes
 
@@ -136,7 +155,7 @@ def make_sample(
     R = np.array([inst.R for inst in kept], dtype=np.float64).reshape(-1, 3, 3)
     t = np.array([inst.t for inst in kept], dtype=np.float64).reshape(-1, 3)
     boxes = np.array([inst.bbox_visib for inst in kept], dtype=np.float64).reshape(-1, 4) * [sx, sy, sx, sy]
-    views, inplanes = labeler(obj_ids, R)
+    views, inplanes = labeler(obj_ids, R, t)
     return {
         "image": image,
         "boxes": torch.as_tensor(boxes, dtype=torch.float32),

@@ -1,11 +1,14 @@
 """Synthetic training scenes: CAD models at random poses rendered over background photos.
 
-Each scene holds 1..N objects of a dataset: view direction uniform on the configured view sphere (upper
-hemisphere by default), in-plane angle uniform within the binned range, distance uniform in a range, the
-centre anywhere in the image; rendered with random light over a random background crop. Every kept
-instance carries its full and visible boxes (xyxy pixels), its visible fraction, and its symmetry-aware
-nearest (view, in-plane) labels; instances below ``min_visib_fract`` are dropped and the scene is rendered
-again without them, so no unlabelled object is left in the image.
+Each scene holds 1..N objects of a dataset, sampled as the picture shows them: the ray-relative pose
+``R_rel`` (the on-axis pose that looks the same, see ``ssd6d.geometry.rotation``) has its view direction
+uniform on the configured view sphere (upper hemisphere by default) and its in-plane angle uniform within
+the binned range; the centre lies anywhere in the image, the distance uniform in a range; the pose is
+``R = R_ray(t) @ R_rel``. So every instance's ray-relative (view, in-plane) label, the one
+``ssd6d.data.dataset.PoseLabeler`` gives, is in range at ``view_level``. Scenes are rendered with random
+light over a random background crop. Every kept instance carries its full and visible boxes (xyxy pixels)
+and its visible fraction; instances below ``min_visib_fract`` are dropped and the scene is rendered again
+without them, so no unlabelled object is left in the image.
 
 A scene is a pure function of ``(seed, index)``: the generator is deterministic and parallel workers
 never need to coordinate. Conventions as in ``ssd6d``: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
@@ -25,7 +28,7 @@ import trimesh
 
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel, write_atomic
-from ssd6d.geometry.rotation import nearest_view_inplane, rotation_from_view_inplane
+from ssd6d.geometry.rotation import nearest_view_inplane, ray_rotation, rotation_from_view_inplane
 from ssd6d.geometry.views import inplane_angles, view_sphere
 
 # LM-O's Kinect: the default camera, its focal length scaled with the image width.
@@ -85,8 +88,9 @@ def sample_view_directions(rng: np.random.Generator, n: int, hemisphere: bool) -
     return v
 
 
-def sample_rotations(rng: np.random.Generator, n: int, config: SceneConfig) -> np.ndarray:
-    """``n`` rotations (n, 3, 3): view uniform on the (hemi)sphere, in-plane angle uniform in the binned range.
+def sample_ray_relative_rotations(rng: np.random.Generator, n: int, config: SceneConfig) -> np.ndarray:
+    """``n`` ray-relative rotations (n, 3, 3): view uniform on the (hemi)sphere, in-plane angle uniform in
+    the binned range.
 
     The in-plane angle is drawn relative to the sampled view; relative to its nearest discrete view (at
     ``config.view_level``) it moves, far near the poles where "up" turns fast, and may leave the binned
@@ -106,15 +110,17 @@ def sample_rotations(rng: np.random.Generator, n: int, config: SceneConfig) -> n
 
 
 def sample_poses(rng: np.random.Generator, n: int, config: SceneConfig, K: np.ndarray):
-    """Random rotations (see sample_rotations) and translations: the centre anywhere in the image (with a
-    margin around it), depth uniform in the distance range. Returns R (n, 3, 3), t (n, 3) metres."""
-    R = sample_rotations(rng, n, config)
+    """Random poses as the picture shows them: a ray-relative rotation ``R_rel`` (see
+    ``sample_ray_relative_rotations``), the centre anywhere in the image (with a margin around it), depth
+    uniform in the distance range, and ``R = R_ray(t) @ R_rel``. Returns R (n, 3, 3), t (n, 3) metres."""
+    R_rel = sample_ray_relative_rotations(rng, n, config)
     m = config.border_margin
     u = rng.uniform(-m, 1 + m, size=n) * config.width
     v = rng.uniform(-m, 1 + m, size=n) * config.height
     z = rng.uniform(*config.distance_range, size=n)
     rays = np.linalg.solve(K, np.stack([u, v, np.ones(n)]))  # (3, n), z component = 1
-    return R, (rays * z).T
+    t = (rays * z).T
+    return ray_rotation(torch.from_numpy(t)).numpy() @ R_rel, t
 
 
 def _box_of_mask(mask: np.ndarray) -> np.ndarray:
@@ -232,6 +238,8 @@ class SceneGenerator:
 # Writing a synthetic BOP dataset, in parallel and resumably
 
 MANIFEST = "ssd6d_synth.json"
+# How poses are sampled, recorded in the manifest: a folder written under another rule is not resumed.
+POSE_SAMPLING = "ray_relative"
 
 
 def _scene_and_image(index: int, images_per_scene: int) -> tuple[int, int]:
@@ -296,6 +304,7 @@ def write_synthetic_dataset(
         "split": split,
         "obj_ids": generator.obj_ids,
         "scene_config": asdict(generator.config),
+        "pose_sampling": POSE_SAMPLING,
         "K": generator.K.tolist(),
     }
     _check_manifest(root, json.loads(json.dumps(manifest)))

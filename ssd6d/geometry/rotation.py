@@ -20,6 +20,12 @@ the views' covering radius (``views.LEVEL3_COVERING_RADIUS`` = 5.455 deg for ``v
 step the in-plane bin step (5 deg by default): 7.955 deg. Proof sketch: rotating the object by the
 <= rho rotation taking the nearest view onto the true one gives a pose on that view, the optimal
 in-plane angle is at least that close, and rounding it adds at most step / 2.
+
+Ray-relative poses: an object at ``t`` off the optical axis looks (up to a homography of the image,
+``K @ R_ray @ K^-1``) like an on-axis object with the pose ``R_ray(t)^T @ R``, where ``R_ray(t)``
+(``ray_rotation``) is the smallest rotation taking the optical axis ``(0, 0, 1)`` onto ``t / |t|``. Views
+and in-plane angles are labelled from that ray-relative pose (``ray_relative_rotation``): it is what the
+picture shows; inference turns it back with ``R = R_ray(t) @ R_rel``.
 """
 
 from typing import NamedTuple
@@ -154,3 +160,31 @@ def nearest_view_inplane(R: Tensor, views: Tensor, inplane: Tensor) -> NearestVi
     in_range = bin_distance <= half_step + 1e-6
     labelled = inplane_rotation(inplane[inplane_idx]) @ view_R
     return NearestViewInplane(view_idx, inplane_idx, geodesic_angle(R, labelled), in_range)
+
+
+def ray_rotation(directions: Tensor) -> Tensor:
+    """Smallest rotations (..., 3, 3) taking the optical axis ``(0, 0, 1)`` onto ``directions`` (..., 3).
+
+    ``directions`` need not be unit length (e.g. translations ``t``). Rodrigues' formula for the axis
+    ``a = e_z x d`` (d unit): ``I + [a]x + [a]x^2 / (1 + d_z)``, exact and smooth (differentiable) for
+    every direction in front of the camera and beside it (d_z > -1); the identity on the axis.
+    """
+    d = F.normalize(directions, dim=-1)
+    zero = torch.zeros_like(d[..., 0])
+    ax, ay = -d[..., 1], d[..., 0]  # a = e_z x d = (-d_y, d_x, 0)
+    skew = torch.stack(
+        [torch.stack(r, -1) for r in ((zero, zero, ay), (zero, zero, -ax), (-ay, ax, zero))], -2
+    )
+    eye = torch.eye(3, dtype=d.dtype, device=d.device)
+    return eye + skew + skew @ skew / (1.0 + d[..., 2])[..., None, None]
+
+
+def ray_relative_rotation(R: Tensor, t: Tensor) -> Tensor:
+    """The on-axis pose that looks like ``R`` seen at ``t``: ``R_ray(t)^T @ R`` (module docstring).
+
+    Args:
+        R: (..., 3, 3) cam_R_m2c; t: (..., 3) translations (any length, ``t_z > -|t|``), broadcast with R.
+    Returns:
+        (..., 3, 3) ray-relative rotations; ``ray_rotation(t) @ result`` gives R back.
+    """
+    return ray_rotation(t).transpose(-1, -2) @ R

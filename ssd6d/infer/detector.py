@@ -51,7 +51,9 @@ class PoseDecoder:
         tables: one ``ReferenceTable`` per class, all with the same views, in-plane angles and z_ref.
         view_masks: (C, V) bool views each class can take (default: all).
         score_threshold: scalar or one per class. nms_iou, top_k, pre_nms_top_k: see ``decode_detections``.
-        top_views, top_inplanes: pool size per detection. off_axis, box_fit_iterations: see ``ssd6d.infer.pool``.
+        top_views, top_inplanes: pool size per detection. off_axis, box_fit_iterations: see ``ssd6d.infer.pool``
+            (off_axis True: networks are trained on ray-relative labels; False only for old checkpoints
+            trained on on-axis labels).
     """
 
     def __init__(
@@ -67,7 +69,7 @@ class PoseDecoder:
         pre_nms_top_k: int = 1000,
         top_views: int = 3,
         top_inplanes: int = 3,
-        off_axis: bool = False,
+        off_axis: bool = True,
         box_fit_iterations: int = 3,
         variances: tuple[float, float] = DEFAULT_VARIANCES,
     ):

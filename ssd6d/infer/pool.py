@@ -11,12 +11,14 @@ from the reference table, a translation from the box through the pair's referenc
 translation is then refined until the mesh's projected box matches the detected one
 (``fit_translation_to_box``): the table assumes the on-axis box and is biased off-axis.
 
-Off-axis correction (``off_axis=True``): a network that learned appearance classifies the view of the
-object relative to the ray it is seen along, not relative to the optical axis. An object at ``t`` seen
-with the on-axis pose ``R`` then has the pose ``R_ray @ R``, ``R_ray`` the smallest rotation taking the
-optical axis onto the ray ``t / |t|`` (the ray through the object origin, as estimated from the box; its
-direction does not depend on the correction). Use it when the training labels are taken relative to
-that ray; leave it off when they are taken from ``R`` itself, as ``ssd6d.data.synth`` labels them now.
+Off-axis correction (``off_axis=True``, the default): a network that learned appearance classifies the
+view of the object relative to the ray it is seen along, not relative to the optical axis, and its training
+labels are taken that way (``ssd6d.data.dataset.PoseLabeler`` labels ``R_ray(t)^T @ R``, see
+``ssd6d.geometry.rotation``). An object at ``t`` seen with the ray-relative pose ``R`` then has the pose
+``R_ray @ R``, ``R_ray = ray_rotation(t)`` the smallest rotation taking the optical axis onto the ray
+``t / |t|`` (the ray through the object origin, as estimated from the box; its direction does not depend
+on the correction). ``off_axis=False`` only for old checkpoints trained on labels taken from ``R`` itself
+(relative to the optical axis).
 """
 
 from __future__ import annotations
@@ -24,10 +26,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from ssd6d.geometry.box_translation import translation_from_box
+from ssd6d.geometry.rotation import ray_rotation
+
+__all__ = ["HypothesisPool", "fit_translation_to_box", "hypothesis_pool", "ray_rotation"]
 
 
 class HypothesisPool(NamedTuple):
@@ -42,22 +46,6 @@ class HypothesisPool(NamedTuple):
     scores: Tensor
     view_idx: Tensor
     inplane_idx: Tensor
-
-
-def ray_rotation(directions: Tensor) -> Tensor:
-    """Smallest rotations (..., 3, 3) taking the optical axis ``(0, 0, 1)`` onto ``directions`` (..., 3).
-
-    Rodrigues' formula for the axis ``e_z x d``: ``I + [a]x + [a]x^2 / (1 + d_z)`` (d unit), exact and
-    smooth for every direction in front of the camera (d_z > -1).
-    """
-    d = F.normalize(directions, dim=-1)
-    zero = torch.zeros_like(d[..., 0])
-    ax, ay = -d[..., 1], d[..., 0]  # a = e_z x d = (-d_y, d_x, 0)
-    skew = torch.stack(
-        [torch.stack(r, -1) for r in ((zero, zero, ay), (zero, zero, -ax), (-ay, ax, zero))], -2
-    )
-    eye = torch.eye(3, dtype=d.dtype, device=d.device)
-    return eye + skew + skew @ skew / (1.0 + d[..., 2])[..., None, None]
 
 
 def fit_translation_to_box(
@@ -110,7 +98,7 @@ def hypothesis_pool(
     top_views: int = 3,
     top_inplanes: int = 3,
     z_ref: float = 0.5,
-    off_axis: bool = False,
+    off_axis: bool = True,
 ) -> HypothesisPool:
     """Pose hypotheses of N detections.
 
@@ -124,7 +112,8 @@ def hypothesis_pool(
         points: (C, H, 3) each class's mesh points (convex hull, padded), needed for box_fit_iterations > 0.
         box_fit_iterations: ``fit_translation_to_box`` iterations after the table's translation (0: none).
         top_views, top_inplanes: pool size per detection (capped at V and R).
-        off_axis: apply the off-axis correction (module docstring).
+        off_axis: apply the off-axis correction (module docstring): True for networks trained on
+            ray-relative labels, False only for old checkpoints trained on on-axis labels.
     Returns:
         HypothesisPool with P = min(top_views, V) * min(top_inplanes, R).
     """

@@ -4,7 +4,8 @@ A checkpoint is one ``torch.save`` file (read back with ``weights_only=True``: p
 
     format        "ssd6d-checkpoint", version 1
     model_config  the arguments of ``build_ssd6d`` (backbone, num_classes, num_views, num_inplanes,
-                  image_size, freeze_backbone, aspect_ratios, scales): the architecture, no weights source
+                  image_size, freeze_backbone, trainable_stages, aspect_ratios, scales): the architecture,
+                  no weights source (files written before trainable_stages existed read as 0)
     state_dict    the network's weights
     meta          what the labels mean and which images the network saw: obj_ids (class c is
                   obj_ids[c - 1]), view_level, hemisphere, inplane_min_deg, inplane_max_deg,
@@ -33,7 +34,15 @@ FORMAT, VERSION = "ssd6d-checkpoint", 1
 META_KEYS = ("obj_ids", "view_level", "hemisphere", "inplane_min_deg", "inplane_max_deg", "inplane_step_deg",
              "image_size", "K", "width", "height", "dataset_root")
 ARCHITECTURE_KEYS = ("backbone", "num_classes", "num_views", "num_inplanes", "image_size", "freeze_backbone",
-                     "aspect_ratios", "scales")
+                     "trainable_stages", "aspect_ratios", "scales")
+# architecture keys added after version 1 files were first written, with the value older files mean
+ARCHITECTURE_DEFAULTS = {"trainable_stages": 0}
+
+
+def complete_model_config(model_config: dict) -> dict:
+    """``model_config`` with ``ARCHITECTURE_DEFAULTS`` for the keys it lacks (a file written before they
+    existed): compare two configs through this, ``build_ssd6d`` already applies the same defaults."""
+    return {**ARCHITECTURE_DEFAULTS, **model_config}
 
 
 def build_ssd6d(
@@ -46,15 +55,19 @@ def build_ssd6d(
     freeze_backbone: bool = False,
     aspect_ratios: list[list[float]] | None = None,
     scales: list[float] | None = None,
+    trainable_stages: int = 0,
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
-    ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` go to ``build_backbone``; the small timm
+    ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
+    frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly). Raises ValueError for an input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
-    kwargs = {} if backbone == "inception_v4" else dict(default_image_size=image_size)
-    net = build_backbone(backbone, pretrained=pretrained, freeze=freeze_backbone, **kwargs)
+    kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}
+    net = build_backbone(
+        backbone, pretrained=pretrained, freeze=freeze_backbone, trainable_stages=trainable_stages, **kwargs
+    )
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales)
 
@@ -85,17 +98,17 @@ def save_checkpoint(
         raise ValueError(f"model_config keys {unknown} are not architecture arguments {list(ARCHITECTURE_KEYS)}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = dict(
-        format=FORMAT,
-        version=VERSION,
-        model_config=dict(model_config),
-        state_dict=_unwrap(model).state_dict(),
-        meta=dict(meta, step=int(step)),
-        step=int(step),
-        optimizer=optimizer.state_dict() if optimizer is not None else None,
-        scheduler=scheduler.state_dict() if scheduler is not None else None,
-        extra=extra,
-    )
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "model_config": dict(model_config),
+        "state_dict": _unwrap(model).state_dict(),
+        "meta": dict(meta, step=int(step)),
+        "step": int(step),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "extra": extra,
+    }
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     torch.save(payload, tmp)
     os.replace(tmp, path)

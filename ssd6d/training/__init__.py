@@ -4,6 +4,8 @@ DistributedDataParallel plumbing for torchrun."""
 
 from ssd6d.training.batches import (
                                      CollateWithTargets,
+                                     ComposedBatches,
+                                     LoaderBatches,
                                      TrainingBatch,
                                      endless_batches,
                                      training_loader,
@@ -14,6 +16,6 @@ from ssd6d.training.loop import NonFiniteLossError, Trainer, TrainSettings
 from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects
 from ssd6d.training.validation import ValidationResult, validate
 
-__all__ = ["CollateWithTargets", "NonFiniteLossError", "SyntheticTrainingData", "TrainSettings", "Trainer",
+__all__ = ["CollateWithTargets", "ComposedBatches", "LoaderBatches", "NonFiniteLossError", "SyntheticTrainingData", "TrainSettings", "Trainer",
            "TrainingBatch", "ValidationResult", "check_dataset_objects", "endless_batches", "resume_checkpoint_path",
            "training_loader", "validate", "validation_loader"]

@@ -8,8 +8,10 @@ with the training step. Shapes: images (B, 3, S, S) float RGB in [0, 1]; ground 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
@@ -76,3 +78,54 @@ def endless_batches(loader: DataLoader, first_epoch: int = 0) -> Iterator[Traini
 def validation_loader(dataset: Dataset, collate: CollateWithTargets, batch_size: int, num_workers: int = 0) -> DataLoader:
     """The validation set in order, every image kept (workers started as for training)."""
     return DataLoader(dataset, batch_size, shuffle=False, collate_fn=collate, num_workers=num_workers)
+
+
+class LoaderBatches:
+    """Training batches from a DataLoader (``training_loader``): ``batches(first_step)`` starts at the epoch
+    holding ``first_step``."""
+
+    def __init__(self, loader: DataLoader):
+        self.loader = loader
+
+    def __call__(self, first_step: int = 0) -> Iterator[TrainingBatch]:
+        return endless_batches(self.loader, first_epoch=first_step // len(self.loader))
+
+
+class ComposedBatches:
+    """Endless training batches composed by a ``SceneComposer`` on its device, targets assigned there.
+
+    Batch ``k`` of rank ``r`` is a pure function of ``(seed, r, k)``, so a resumed run continues the same
+    stream and no two batches (or ranks) are alike. With ``prefetch``, a background thread composes the
+    next batch while the training step runs (torch releases the GIL in its kernels, so on a CPU the two
+    overlap on two cores).
+    """
+
+    def __init__(self, composer, priors: torch.Tensor, batch_size: int, seed: int = 0, rank: int = 0,
+                 iou_threshold: float = 0.5, prefetch: bool = True):
+        self.composer, self.batch_size, self.seed, self.rank = composer, batch_size, seed, rank
+        self.priors, self.iou_threshold, self.prefetch = priors.to(composer.device), iou_threshold, prefetch
+
+    def batch(self, step: int) -> TrainingBatch:
+        """The batch of training step ``step`` (0-based)."""
+        state = np.random.SeedSequence([self.seed, self.rank, step]).generate_state(1, np.uint64)[0]
+        generator = torch.Generator().manual_seed(int(state) >> 1)
+        images, ground_truth = self.composer.compose(generator, self.batch_size)
+        targets = assign_targets_batch(self.priors, ground_truth, self.iou_threshold)
+        return TrainingBatch(images, ground_truth, targets)
+
+    def __call__(self, first_step: int = 0) -> Iterator[TrainingBatch]:
+        if not self.prefetch:
+            step = first_step
+            while True:
+                yield self.batch(step)
+                step += 1
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="compose") as pool:
+            step, pending = first_step, pool.submit(self.batch, first_step)
+            try:
+                while True:
+                    batch = pending.result()
+                    step += 1
+                    pending = pool.submit(self.batch, step)
+                    yield batch
+            finally:
+                pending.cancel()

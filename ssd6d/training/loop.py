@@ -1,7 +1,8 @@
 """The training loop: augment on the device, SSD-6D loss, optimiser step; logging, validation, checkpoints.
 
 ``step`` counts optimiser steps done; a checkpoint saved at step k resumes with step k + 1, with the
-optimiser and schedule states restored (the data order restarts at the epoch containing step k).
+optimiser and schedule states restored (composed batches continue at step k + 1; a DataLoader restarts at the
+epoch containing step k).
 Every ``log_every`` steps the loss terms (averaged over ranks) and the learning rate go to TensorBoard;
 every ``val_every`` steps and at the end rank 0 validates (``ssd6d.training.validation``) and keeps the
 best checkpoint by ``monitor``; ``last.pt`` is written every ``checkpoint_every`` steps and at the end.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +23,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
-from ssd6d.training.batches import TrainingBatch, endless_batches
+from ssd6d.training.batches import TrainingBatch
 from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST
 from ssd6d.training.distributed import (
     DistributedContext,
@@ -70,8 +72,8 @@ class TrainSettings:
 
 
 class Trainer:
-    """Trains ``model`` (an SSD6D, possibly DDP-wrapped, on ``context.device``) on ``train_loader``'s
-    ``TrainingBatch``es; rank 0 validates on ``val_loader`` (its batches are kept in memory after the first
+    """Trains ``model`` (an SSD6D, possibly DDP-wrapped, on ``context.device``) on the ``TrainingBatch``es of
+    ``train_batches(first_step)`` (``ssd6d.training.batches``: ``ComposedBatches`` or ``LoaderBatches``); rank 0 validates on ``val_loader`` (its batches are kept in memory after the first
     pass) and writes ``run_dir/tensorboard`` and ``run_dir/checkpoints``."""
 
     def __init__(
@@ -81,7 +83,7 @@ class Trainer:
         optimizer: torch.optim.Optimizer,
         scheduler,
         augment: nn.Module,
-        train_loader: DataLoader,
+        train_batches: Callable[[int], Iterator[TrainingBatch]],
         val_loader: DataLoader | None,
         priors: torch.Tensor,
         context: DistributedContext,
@@ -92,7 +94,7 @@ class Trainer:
     ):
         self.model, self.loss_fn, self.optimizer, self.scheduler = model, loss_fn, optimizer, scheduler
         self.augment = augment.to(context.device)
-        self.train_loader, self.val_loader, self.priors = train_loader, val_loader, priors
+        self.train_batches, self.val_loader, self.priors = train_batches, val_loader, priors
         self.context, self.settings = context, settings
         self.model_config, self.meta = model_config, meta
         self.checkpoint_dir = Path(run_dir) / CHECKPOINT_DIR
@@ -170,7 +172,7 @@ class Trainer:
         """Train to ``settings.steps`` (or ``max_minutes``). Returns the best ``monitor`` value on every rank."""
         s = self.settings
         self.model.train()
-        batches = endless_batches(self.train_loader, first_epoch=self.step // len(self.train_loader))
+        batches = self.train_batches(self.step)
         bar = tqdm(total=s.steps, initial=self.step, unit="step", disable=not (s.progress and self.context.is_main))
         started = time.monotonic()
         try:

@@ -1,24 +1,44 @@
 """Training and validation data: a BOP dataset's CAD models rendered into synthetic scenes.
 
 ``SyntheticTrainingData`` checks the dataset root and object ids first (cheap, before any mesh is loaded),
-then builds the labeler and scene generator. Training images are either rendered on the fly
-(``folder=None``: scene ``i`` of stream ``seed``, fresh renders in the DataLoader workers) or written once
-to a pre-generated BOP folder (``folder``: resumable ``write_synthetic_dataset``, then read back). The
-validation set is always held out: ``val_images`` scenes of another stream, rendered on the fly.
+then builds the labeler and scene generator. Training batches come one of three ways:
 
-Samples are ``ssd6d.data.dataset`` dicts with images resized to ``image_size`` x ``image_size``.
+- ``compose`` given (the default, ``conf/data/composed.yaml``): composed on the training device from a
+  per-view render bank (``ssd6d.render.view_bank``, cached on disk) over background crops
+  (``ssd6d.data.compose``); no rendering in the training loop and no two batches alike;
+- ``folder=None``: whole scenes rendered on the fly in the DataLoader workers (scene ``i`` of stream
+  ``seed``);
+- ``folder``: whole scenes written once to a pre-generated BOP folder (resumable), then read back.
+
+The validation set is always held out and made of full 3D renders: ``val_images`` scenes of another
+stream, so the composition's approximations are measured, not assumed. All labels are ray-relative
+(``PoseLabeler``). Samples are ``ssd6d.data.dataset`` dicts with images resized to ``image_size`` squared.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import math
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import torch
 from torch.utils.data import Dataset
 
-from ssd6d.data.backgrounds import BackgroundPool
+from ssd6d.data.backgrounds import BackgroundPool, background_tensor
 from ssd6d.data.bop import load_models, load_models_info
+from ssd6d.data.compose import CompositionConfig, SceneComposer
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset
 from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+from ssd6d.render.view_bank import ViewBank, ViewBankConfig, load_or_render_view_bank
+from ssd6d.training.batches import (
+    CollateWithTargets,
+    ComposedBatches,
+    LoaderBatches,
+    TrainingBatch,
+    training_loader,
+)
 
 # The validation stream's seed is the training seed plus this: scenes (seed, i) never repeat across streams.
 VALIDATION_SEED_OFFSET = 1_000_003
@@ -59,6 +79,9 @@ class SyntheticTrainingData:
         background_dir: folder of background photos (None = scikit-image's photographs).
         view_level, hemisphere, inplane_*_deg: the view sphere and in-plane bins (labels and sampling).
         scene: further ``SceneConfig`` fields (min_objects, max_objects, distance_range, ...).
+        compose: None, or the composed-batch settings: ``bank_view_level`` (None = ``view_level``),
+            ``bank_distances`` (None = the geometric mean of ``distance_range``), ``crop_size``,
+            ``num_lights``, ``cache_dir`` (None = no cache), ``max_backgrounds``, ``prefetch``.
     """
 
     def __init__(
@@ -80,6 +103,7 @@ class SyntheticTrainingData:
         inplane_max_deg: float = 45.0,
         inplane_step_deg: float = 5.0,
         scene: dict | None = None,
+        compose: dict | None = None,
     ):
         self.root = Path(root).resolve()
         self.obj_ids = check_dataset_objects(self.root, obj_ids)
@@ -95,6 +119,9 @@ class SyntheticTrainingData:
                              inplane_min_deg=inplane_min_deg,
                              inplane_max_deg=inplane_max_deg, inplane_step_deg=inplane_step_deg, **scene)
         models = load_models(self.root, obj_ids=self.obj_ids)
+        self.models, self.scene_config, self.background_dir = models, config, background_dir
+        self.compose = dict(compose) if compose is not None else None
+        self._bank: ViewBank | None = None
         self.labeler = PoseLabeler(models, view_level, hemisphere, inplane_min_deg, inplane_max_deg, inplane_step_deg)
         self.generator = SceneGenerator(models, config, BackgroundPool(background_dir))
         self.meta = dict(
@@ -104,10 +131,51 @@ class SyntheticTrainingData:
         )
 
     def prepare(self) -> None:
-        """Write the missing images of the pre-generated folder (nothing to do when rendering online).
-        Call it on one process only; the others wait for it."""
-        if self.folder is not None:
+        """Render (and cache) the view bank, or write the missing images of the pre-generated folder
+        (nothing to do when rendering online). Call it on one process only; the others wait for it."""
+        if self.compose is not None:
+            self.view_bank()
+        elif self.folder is not None:
             write_synthetic_dataset(self.folder, self.generator, self.num_images, self.seed, self.workers)
+
+    def bank_config(self) -> ViewBankConfig:
+        c, scene = self.compose, self.scene_config
+        distances = c.get("bank_distances") or [math.sqrt(scene.distance_range[0] * scene.distance_range[1])]
+        level = c.get("bank_view_level")
+        return ViewBankConfig(view_level=self.meta["view_level"] if level is None else level,
+                              hemisphere=scene.hemisphere, distances=tuple(float(d) for d in distances),
+                              crop_size=c.get("crop_size", 128), num_lights=c.get("num_lights", 4))
+
+    def view_bank(self) -> ViewBank:
+        if self._bank is None:
+            self._bank = load_or_render_view_bank({i: m.mesh for i, m in self.models.items()}, self.bank_config(),
+                                                  self.compose.get("cache_dir", "~/.cache/ssd6d"))
+        return self._bank
+
+    def composer(self, device: torch.device | str = "cpu") -> SceneComposer:
+        """The ``SceneComposer`` of these objects at the network input size, with the training K scaled
+        to it (as the validation renders are resized)."""
+        scene, S = self.scene_config, self.image_size
+        K = np.diag([S / scene.width, S / scene.height, 1.0]) @ self.generator.K
+        config = CompositionConfig(
+            image_size=S, min_objects=scene.min_objects, max_objects=scene.max_objects,
+            distance_range=scene.distance_range, border_margin=scene.border_margin,
+            inplane_min_deg=scene.inplane_min_deg, inplane_max_deg=scene.inplane_max_deg,
+            min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels,
+        )
+        backgrounds = background_tensor(BackgroundPool(self.background_dir), min(2 * S, 512),
+                                        self.compose.get("max_backgrounds", 256), self.seed)
+        return SceneComposer(self.view_bank(), self.labeler, backgrounds, torch.from_numpy(K), config, device)
+
+    def train_batches(self, collate: CollateWithTargets, batch_size: int, num_workers: int = 0,
+                      rank: int = 0, world_size: int = 1,
+                      device: torch.device | str = "cpu") -> Callable[[int], Iterator[TrainingBatch]]:
+        """The training batches, ``batches(first_step)`` (see ``ssd6d.training.batches``)."""
+        if self.compose is not None:
+            return ComposedBatches(self.composer(device), collate.priors, batch_size, self.seed, rank,
+                                   collate.iou_threshold, prefetch=self.compose.get("prefetch", True))
+        return LoaderBatches(training_loader(self.train_dataset(), collate, batch_size, num_workers, self.seed,
+                                             rank, world_size))
 
     def train_dataset(self) -> Dataset:
         if self.folder is not None:

@@ -24,7 +24,8 @@ from ssd6d.data.synth import (
     write_synthetic_dataset,
 )
 from ssd6d.geometry.camera import box_from_points, project_points
-from ssd6d.geometry.rotation import nearest_view_inplane
+from ssd6d.geometry.rotation import geodesic_angle, nearest_view_inplane, ray_relative_rotation
+from ssd6d.geometry.views import inplane_angles, view_sphere
 
 CONFIG = SceneConfig(width=96, height=72, min_objects=2, max_objects=3, distance_range=(0.3, 0.6),
                      min_visib_fract=0.3, min_visib_pixels=10)
@@ -74,20 +75,43 @@ def test_scene_ground_truth_matches_projection_and_config(generator):
     assert checked >= 3
 
 
-def test_sampled_inplane_angles_stay_in_the_binned_range():
+def test_sampled_ray_relative_inplane_angles_stay_in_the_binned_range():
+    """The ray-relative pose R_ray(t)^T R (what the picture shows) has an in-range label at view_level;
+    the optical-axis one does not always (off-axis objects are turned by up to ~30 deg)."""
     for level in (1, 3):
         R, t = sample_poses(np.random.default_rng(level), 1000, SceneConfig(view_level=level),
                             scaled_kinect_K(640, 480))
         labeler = PoseLabeler(toy_models(), view_level=level)
-        label = nearest_view_inplane(torch.from_numpy(R), labeler.views, labeler.inplanes)
+        R_rel = ray_relative_rotation(torch.from_numpy(R), torch.from_numpy(t))
+        label = nearest_view_inplane(R_rel, labeler.views, labeler.inplanes)
         assert label.in_range.all()
         assert (label.angular_error < np.radians(25 if level == 1 else 8)).all()
         assert (t[:, 2] >= 0.35).all() and (t[:, 2] <= 1.5).all()
-        # Views cover the whole hemisphere: every octant of the upper half is sampled.
-        views = -R[:, 2, :]  # camera z row is minus the view
+        # Ray-relative views cover the whole hemisphere: every octant of the upper half is sampled.
+        views = -R_rel[:, 2, :].numpy()  # camera z row is minus the view
         assert (views[:, 2] >= -1e-9).all()
         assert len({(x > 0, y > 0) for x, y in views[:, :2]}) == 4
-    assert (t[:, 2] >= 0.35).all() and (t[:, 2] <= 1.5).all()
+        # The poses themselves are turned by the ray: the on-axis labels are no longer all in range.
+        on_axis = nearest_view_inplane(torch.from_numpy(R), labeler.views, labeler.inplanes)
+        assert not on_axis.in_range.all()
+        off_axis_deg = np.degrees(np.arccos(t[:, 2] / np.linalg.norm(t, axis=1)))
+        np.testing.assert_allclose(
+            np.degrees(geodesic_angle(torch.from_numpy(R), R_rel).numpy()), off_axis_deg, atol=1e-6
+        )
+
+
+def test_generated_instances_have_in_range_ray_relative_labels(generator):
+    """Rendered scenes keep the sampler's guarantee: each kept instance's ray-relative label is in range."""
+    views = view_sphere(CONFIG.view_level, CONFIG.hemisphere).double()
+    bins = inplane_angles(CONFIG.inplane_min_deg, CONFIG.inplane_max_deg, CONFIG.inplane_step_deg).double()
+    count = 0
+    for index in range(4):
+        scene = generator.generate(seed=5, index=index)
+        R = torch.from_numpy(np.array([i.R for i in scene.instances]).reshape(-1, 3, 3))
+        t = torch.from_numpy(np.array([i.t for i in scene.instances]).reshape(-1, 3))
+        assert nearest_view_inplane(ray_relative_rotation(R, t), views, bins).in_range.all()
+        count += len(R)
+    assert count >= 4
 
 
 def test_same_seed_same_scene_other_index_other_scene(generator):
@@ -118,7 +142,8 @@ def test_written_dataset_reads_back_exactly(generator, tmp_path):
             np.testing.assert_array_equal(got.bbox_visib, want.bbox_visib)
             assert got.visib_fract == pytest.approx(want.visib_fract)
         np.testing.assert_array_equal((frame.read_rgb() * 255).round().byte().permute(1, 2, 0).numpy(), scene.rgb)
-        views, inplanes = labeler([i.obj_id for i in scene.instances], np.array([i.R for i in scene.instances]))
+        views, inplanes = labeler([i.obj_id for i in scene.instances], np.array([i.R for i in scene.instances]),
+                                  np.array([i.t for i in scene.instances]))
         assert torch.equal(sample["views"], views) and torch.equal(sample["inplanes"], inplanes)
 
 

@@ -1,4 +1,4 @@
-"""(view, in-plane) <-> rotation: scipy references, round trip bound, gradcheck, bad input."""
+"""(view, in-plane) <-> rotation and ray rotations: scipy references, round trip bound, gradcheck, bad input."""
 
 import math
 
@@ -12,6 +12,8 @@ from ssd6d.geometry.rotation import (
     geodesic_angle,
     lookat_rotation,
     nearest_view_inplane,
+    ray_relative_rotation,
+    ray_rotation,
     rotation_from_view_inplane,
 )
 from ssd6d.geometry.views import LEVEL3_COVERING_RADIUS, inplane_angles, view_sphere
@@ -138,3 +140,67 @@ def test_check_rotation_rejects_non_rotations():
         check_rotation(torch.eye(4))
     with pytest.raises(ValueError, match="non-finite"):
         check_rotation(torch.full((3, 3), float("nan")))
+
+
+def random_rays(n, seed):
+    """(n, 3) unnormalised directions in front of the camera, up to ~80 deg off the optical axis."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d[:, 2] = np.abs(d[:, 2]) + 0.2
+    return torch.from_numpy(d * rng.uniform(0.3, 2.0, size=(n, 1)))
+
+
+def test_ray_rotation_takes_the_optical_axis_onto_the_ray():
+    d = random_rays(200, 0)
+    R = ray_rotation(d)
+    check_rotation(R, atol=1e-12)
+    e_z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    assert torch.allclose(R @ e_z, d / d.norm(dim=-1, keepdim=True), atol=1e-12)
+
+
+def test_ray_rotation_is_the_smallest_rotation():
+    """Axis perpendicular to both the optical axis and the ray, angle the angle between them (scipy's
+    rotation vector), and equal to scipy's align_vectors (the least-rotation alignment of one vector)."""
+    d = random_rays(200, 1)
+    unit = (d / d.norm(dim=-1, keepdim=True)).numpy()
+    rotvec = Rotation.from_matrix(ray_rotation(d).numpy()).as_rotvec()
+    angle = np.linalg.norm(rotvec, axis=1)
+    np.testing.assert_allclose(angle, np.arccos(np.clip(unit[:, 2], -1, 1)), atol=1e-9)
+    axis = rotvec / angle[:, None]
+    np.testing.assert_allclose(axis[:, 2], 0.0, atol=1e-9)  # perpendicular to e_z
+    np.testing.assert_allclose((axis * unit).sum(1), 0.0, atol=1e-9)  # perpendicular to the ray
+    # right-handed: e_z x d points along the axis
+    assert ((np.cross([0.0, 0.0, 1.0], unit) * axis).sum(1) > 0).all()
+    for R, di in zip(ray_rotation(d[:20]).numpy(), unit[:20]):
+        expected = Rotation.align_vectors(di[None], np.array([[0.0, 0.0, 1.0]]))[0].as_matrix()
+        np.testing.assert_allclose(R, expected, atol=1e-10)
+
+
+def test_ray_rotation_is_the_identity_on_the_axis_and_batched():
+    eye = torch.eye(3, dtype=torch.float64)
+    assert torch.equal(ray_rotation(torch.tensor([0.0, 0.0, 2.5], dtype=torch.float64)), eye)
+    d = random_rays(12, 2).reshape(3, 4, 3)
+    R = ray_rotation(d)
+    assert R.shape == (3, 4, 3, 3)
+    assert torch.allclose(R, ray_rotation(d.reshape(-1, 3)).reshape(3, 4, 3, 3))
+
+
+def test_gradcheck_ray_rotation_and_ray_relative_rotation():
+    d = random_rays(3, 3).requires_grad_(True)
+    assert torch.autograd.gradcheck(ray_rotation, (d,))
+    R = torch.from_numpy(Rotation.random(3, random_state=4).as_matrix()).requires_grad_(True)
+    assert torch.autograd.gradcheck(ray_relative_rotation, (R, d))
+
+
+def test_ray_relative_rotation_inverts_the_off_axis_correction():
+    t = random_rays(50, 5)
+    R = torch.from_numpy(Rotation.random(50, random_state=6).as_matrix())
+    R_rel = ray_relative_rotation(R, t)
+    check_rotation(R_rel, atol=1e-12)
+    assert torch.allclose(ray_rotation(t) @ R_rel, R, atol=1e-12)
+    assert torch.allclose(R_rel, ray_rotation(t).transpose(-1, -2) @ R)
+    # on the optical axis the ray-relative pose is the pose itself
+    on_axis = torch.tensor([0.0, 0.0, 0.7], dtype=torch.float64)
+    assert torch.allclose(ray_relative_rotation(R, on_axis.expand(50, 3)), R, atol=1e-15)
+    # broadcast: one rotation at many positions
+    assert ray_relative_rotation(R[0], t).shape == (50, 3, 3)

@@ -3,6 +3,10 @@ must give back every instance, with its best pose within the sampling resolution
 percent of the distance in translation. Poses come from ssd6d.data.synth's sampler (synthetic scenes,
 no pixels needed) and from the real LM-O frames' ground truth.
 
+Training labels are ray-relative (``ssd6d.data.dataset.PoseLabeler``) and the decoder's default corrects
+for the ray (``off_axis=True``); the optical-axis pairing (``off_axis=False``, old checkpoints) is kept as a
+reference: the ray-relative labels must recover poses as well as the on-axis ones did.
+
 Run with ``-s`` to see the measured errors (median / 95th percentile), for both off-axis settings.
 """
 
@@ -19,10 +23,10 @@ from ssd6d.data.synth import SceneConfig, sample_poses, scaled_kinect_K
 from ssd6d.data.targets import match_default_boxes
 from ssd6d.eval.pose import add, adds
 from ssd6d.geometry.camera import box_from_points, project_points, transform_points
-from ssd6d.geometry.rotation import geodesic_angle
+from ssd6d.geometry.rotation import geodesic_angle, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetry_rotations
 from ssd6d.geometry.views import EQUATOR_TOLERANCE, LEVEL3_COVERING_RADIUS, inplane_angles, view_sphere
-from ssd6d.infer import PoseDecoder, ray_rotation
+from ssd6d.infer import PoseDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, default_boxes, linear_scales
 
@@ -55,12 +59,12 @@ def object_symmetries(model):
 
 
 def pose_labels(obj_ids, R, t, models, views, inplanes, relative_to_ray):
-    """Symmetry-canonical (view, in-plane) labels of GT poses (M,), relative to the optical axis (as
-    ssd6d.data.synth labels them) or to the ray through the object origin. ``coverable`` (M,) is False
-    where the sampling bound does not apply: the in-plane angle is outside the bins or the view is below
-    the views' hemisphere (LM-O's and ray-relative views can be)."""
+    """Symmetry-canonical (view, in-plane) labels of GT poses (M,), relative to the optical axis (as old
+    checkpoints were trained) or to the ray through the object origin (as ``PoseLabeler`` labels them).
+    ``coverable`` (M,) is False where the sampling bound does not apply: the in-plane angle is outside the
+    bins or the view is below the views' hemisphere (LM-O's and on-axis views of off-axis objects can be)."""
     if relative_to_ray:
-        R = ray_rotation(t).transpose(-1, -2) @ R
+        R = ray_relative_rotation(R, t)
     below = (
         -R[:, 2, 2] < -EQUATOR_TOLERANCE
         if views[:, 2].min() >= -EQUATOR_TOLERANCE
@@ -91,7 +95,8 @@ def pose_errors(models, obj_ids, R_est, t_est, R_gt, t_gt):
 
 def synthetic_instances(models, num_images, seed):
     """Per image: distinct object ids (M,), R (M, 3, 3), t (M, 3), tight projected boxes (M, 4), from
-    ssd6d.data.synth's pose sampler with its default scene configuration at 640 x 480."""
+    ssd6d.data.synth's pose sampler with its default scene configuration at 640 x 480 (ray-relative poses
+    in range at level 3, turned onto their rays)."""
     config = SceneConfig(width=WIDTH, height=HEIGHT)
     K = scaled_kinect_K(WIDTH, HEIGHT)
     rng = np.random.default_rng(seed)
@@ -217,6 +222,9 @@ def test_oracle_recovers_synthetic_poses(decoders, lmo_models, level, off_axis):
     # With the correction, the ray is that of the estimated translation, not the true one: a small extra.
     slack = 0.5 if off_axis else 1e-3
     assert (result["rot_deg"][in_range] <= bound + slack).all(), result["rot_deg"][in_range].max()
+    if level == 3:  # the training labels' resolution: ray-relative as good as on-axis
+        rot = result["rot_deg"]
+        assert rot.median() <= 4.0 and torch.quantile(rot, 0.95) <= 6.0, (rot.median(), torch.quantile(rot, 0.95))
     if level >= 2:
         relative = (result["trans_m"] / result["t_gt"].norm(dim=1))[in_range]
         assert relative.median() < 0.025 and torch.quantile(relative, 0.9) < 0.06, relative
@@ -304,8 +312,8 @@ def lmo_instances(lmo_dir, models):
 @pytest.mark.parametrize(
     "level, off_axis",
     [
-        (3, False),
-        pytest.param(3, True, marks=pytest.mark.slow),
+        (3, True),
+        pytest.param(3, False, marks=pytest.mark.slow),
         pytest.param(2, False, marks=pytest.mark.slow),
         pytest.param(2, True, marks=pytest.mark.slow),
     ],
@@ -339,3 +347,5 @@ def test_oracle_on_real_lmo_ground_truth(decoders, lmo_models, lmo_dir, level, o
         f"ADD(-S for 10, 11)<0.1d {adds_ok.float().mean():.3f}, in-range labels {in_range.sum()}/{len(in_range)}"
     )
     assert adds_ok.float().mean() > (0.5 if level == 3 else 0.4)
+    if level == 3:  # ray-relative labels (the default) as good as the on-axis ones
+        assert add_ok.float().mean() >= 0.46, add_ok.float().mean()

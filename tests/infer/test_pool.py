@@ -1,4 +1,6 @@
-"""hypothesis_pool, ray_rotation and fit_translation_to_box against independent references."""
+"""hypothesis_pool and fit_translation_to_box against independent references."""
+
+import inspect
 
 import numpy as np
 import pytest
@@ -7,9 +9,10 @@ from scipy.spatial.transform import Rotation
 
 from ssd6d.geometry.box_translation import translation_from_box
 from ssd6d.geometry.camera import box_from_points, project_points, transform_points
-from ssd6d.geometry.rotation import rotation_from_view_inplane
+from ssd6d.geometry.rotation import ray_rotation, rotation_from_view_inplane
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import ReferenceTable, hypothesis_pool, ray_rotation
+from ssd6d.infer import ReferenceTable, hypothesis_pool
+from ssd6d.infer import pool as pool_module
 from ssd6d.infer.pool import fit_translation_to_box
 
 K = torch.tensor([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
@@ -18,16 +21,12 @@ BOX_POINTS = torch.tensor(
 )
 
 
-def test_ray_rotation_matches_scipy_align_vectors():
-    rng = np.random.default_rng(0)
-    d = rng.normal(size=(20, 3))
-    d[:, 2] = np.abs(d[:, 2]) + 0.1
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    got = ray_rotation(torch.from_numpy(d)).numpy()
-    for R, di in zip(got, d):
-        expected = Rotation.align_vectors(di[None], np.array([[0.0, 0.0, 1.0]]))[0].as_matrix()
-        assert np.allclose(R, expected, atol=1e-10)
-    assert np.allclose(ray_rotation(torch.tensor([0.0, 0.0, 2.0])).numpy(), np.eye(3))
+def test_ray_rotation_comes_from_geometry():
+    """One implementation (scipy references in tests/geometry/test_rotation.py), re-exported by infer."""
+    import ssd6d.infer
+
+    assert pool_module.ray_rotation is ray_rotation and ssd6d.infer.ray_rotation is ray_rotation
+    assert "def ray_rotation" not in inspect.getsource(pool_module)
 
 
 def pool_inputs(N=4, off_axis=False, box_fit_iterations=0):
@@ -98,6 +97,16 @@ def test_off_axis_correction_turns_by_the_ray():
     corrected = hypothesis_pool(**pool_inputs(off_axis=True)[0])
     assert torch.allclose(corrected.t, plain.t)
     assert torch.allclose(corrected.R, ray_rotation(plain.t) @ plain.R)
+
+
+def test_off_axis_correction_is_the_default():
+    """Networks are trained on ray-relative labels: the pool corrects unless told otherwise."""
+    args = pool_inputs(off_axis=True)[0]
+    corrected = hypothesis_pool(**args)
+    del args["off_axis"]
+    default = hypothesis_pool(**args)
+    assert torch.equal(default.R, corrected.R) and torch.equal(default.t, corrected.t)
+    assert inspect.signature(hypothesis_pool).parameters["off_axis"].default is True
 
 
 def test_box_fit_reproduces_the_box_of_the_true_pose():

@@ -10,7 +10,7 @@ from training.toy_bop import RandomDetectionDataset
 
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.checkpoint import build_ssd6d, read_checkpoint
-from ssd6d.training.batches import CollateWithTargets, training_loader, validation_loader
+from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader, validation_loader
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import NonFiniteLossError, Trainer, TrainSettings
 
@@ -47,7 +47,7 @@ def make_trainer(run_dir: Path, dataset=None, **settings) -> Trainer:
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=3, gamma=0.5)
     return Trainer(model, SSD6DLoss(), optimizer, scheduler, nn.Identity(),
-                   training_loader(dataset, collate, settings.batch_size, seed=1),
+                   LoaderBatches(training_loader(dataset, collate, settings.batch_size, seed=1)),
                    validation_loader(RandomDetectionDataset(2, S, 2, 4, 3, seed=9), collate, 2),
                    model.priors(S), CPU, run_dir, MODEL_CONFIG, META, settings)
 

@@ -8,7 +8,7 @@ from ssd6d.data.dataset import PoseLabeler, SyntheticSceneDataset
 from ssd6d.data.synth import SceneConfig, SceneGenerator
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.checkpoint import build_ssd6d
-from ssd6d.training.batches import CollateWithTargets, training_loader
+from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import Trainer, TrainSettings
 from ssd6d.training.validation import validate
@@ -38,7 +38,7 @@ def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path):
     context = DistributedContext(0, 1, 0, torch.device("cpu"))
     meta = dict(obj_ids=labeler.obj_ids, image_size=S, K=generator.K.tolist(), width=128, height=96,
                 dataset_root=str(lmo_dir), **VIEWS)
-    trainer = Trainer(model, SSD6DLoss(), optimizer, None, nn.Identity(), training_loader(samples, collate, 4), None,
+    trainer = Trainer(model, SSD6DLoss(), optimizer, None, nn.Identity(), LoaderBatches(training_loader(samples, collate, 4)), None,
                       model.priors(S), context, tmp_path, architecture, meta, settings)
     trainer.fit()
     assert (tmp_path / "checkpoints" / "last.pt").is_file()

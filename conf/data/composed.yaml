@@ -1,0 +1,16 @@
+# Training batches composed on the training device from a per-view render bank (each view of each object
+# rendered once on the optical axis, cached on disk) warped into place by the homography K R_ray R_z K^-1
+# over background crops: no rendering in the training loop, no two batches alike. Validation stays full
+# 3D renders (the online group's scenes). See ssd6d.data.compose and ssd6d.render.view_bank.
+defaults:
+  - online
+  - _self_
+
+compose:
+  bank_view_level: null    # the bank's view sphere; null = view_level (a finer one shows views in between)
+  bank_distances: null     # metres; null = one, the geometric mean of scene.distance_range (the rest is a scale)
+  crop_size: 128           # pixels of each bank render (the object's bounding sphere fills it)
+  num_lights: 4            # random lightings rendered per view
+  cache_dir: ~/.cache/ssd6d  # banks are cached by a hash of the meshes and these settings; null = no cache
+  max_backgrounds: 256     # photos held on the device (a random choice of a larger folder)
+  prefetch: true           # compose the next batch in a background thread during the training step

@@ -1,0 +1,236 @@
+"""Training scenes composed on the fly from the per-view render bank: no rendering in the training loop.
+
+Conventions as in ``ssd6d``: metres, ``x_cam = R @ x_model + t``, OpenCV camera, boxes ``xyxy`` pixels,
+images ``(B, 3, S, S)`` float RGB in [0, 1].
+
+Each instance of a batch draws an object, a bank view, a lighting, an in-plane angle ``a`` (uniform over
+the binned range), a depth ``z`` (uniform in ``distance_range``) and an image position (uniform, with
+``border_margin`` around the image), which fix ``t``. Its bank crop is warped by the homography
+
+    H = K · R_ray(t) · R_z(a) · diag(s, s, 1) · K_crop^-1,   s = d_bank / |t|
+
+(``ssd6d.render.view_bank``): the image of the pose ``R = R_ray(t) R_z(a) R(view)`` at ``t``, exact but
+for the distance scale. The instances are laid over a background crop front to back by distance (alpha
+compositing: each pixel shows the nearest object covering it), so they occlude each other. Visible masks,
+tight boxes and visible fractions come from the warped silhouettes; instances below ``min_visib_fract`` or
+``min_visib_pixels`` are taken out of the picture, as ``ssd6d.data.synth`` does. Labels are those of the
+pose relative to its viewing ray (``PoseLabeler``), i.e. of ``R_z(a) R(view)``: what the picture shows.
+
+All randomness comes from the ``torch.Generator`` given to ``compose``: the same generator state gives the
+same batch, on any device.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from kornia.geometry.transform import crop_and_resize, warp_perspective
+from torch import Tensor
+
+from ssd6d.data.dataset import PoseLabeler
+from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
+from ssd6d.render.view_bank import ViewBank
+
+
+@dataclass(frozen=True)
+class CompositionConfig:
+    """What a composed scene looks like; angles in degrees, distances in metres, sizes in network pixels."""
+
+    image_size: int
+    min_objects: int = 1
+    max_objects: int = 4
+    distance_range: tuple[float, float] = (0.35, 1.5)
+    border_margin: float = 0.05
+    inplane_min_deg: float = -45.0
+    inplane_max_deg: float = 45.0
+    min_visib_fract: float = 0.3
+    min_visib_pixels: int = 50
+    background_crop: tuple[float, float] = (0.3, 1.0)  # side of the background crop, fraction of the photo
+
+    def __post_init__(self):
+        if not 1 <= self.min_objects <= self.max_objects:
+            raise ValueError(f"need 1 <= min_objects <= max_objects, got {self.min_objects}, {self.max_objects}")
+        lo, hi = self.distance_range
+        if not 0 < lo <= hi:
+            raise ValueError(f"distance_range must be 0 < near <= far metres, got {self.distance_range}")
+        if self.image_size < 8:
+            raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
+
+
+def boxes_of_masks(masks: Tensor) -> Tensor:
+    """Tight xyxy boxes (..., 4) of boolean masks (..., H, W); pixel edges (x2 = last column + 1).
+    Empty masks give (0, 0, 0, 0)."""
+    H, W = masks.shape[-2:]
+    cols, rows = masks.any(-2), masks.any(-1)  # (..., W), (..., H)
+
+    def first_last(hit: Tensor, n: int) -> tuple[Tensor, Tensor]:
+        first = hit.float().argmax(-1)
+        last = n - 1 - hit.flip(-1).float().argmax(-1)
+        empty = ~hit.any(-1)
+        return first.masked_fill(empty, 0), (last + 1).masked_fill(empty, 0)
+
+    x1, x2 = first_last(cols, W)
+    y1, y2 = first_last(rows, H)
+    return torch.stack([x1, y1, x2, y2], -1).float()
+
+
+def homography_area_scale(H: Tensor, points: Tensor) -> Tensor:
+    """|det| of the Jacobian of the homographies H (N, 3, 3) at source pixels ``points`` (N, 2): the factor
+    by which a small area there grows. For x' = (H p)_xy / (H p)_z it is det(H) / (h_3 . p)^3."""
+    p = torch.cat([points, torch.ones_like(points[:, :1])], -1)
+    w = (H[:, 2] * p).sum(-1)
+    return (torch.linalg.det(H) / w**3).abs()
+
+
+class SceneComposer:
+    """Composes batches of training scenes (module docstring).
+
+    Args:
+        bank: the objects' view bank (``ssd6d.render.view_bank``); its objects must be the labeler's.
+        labeler: ray-relative (view, in-plane) labels of the configured sphere and bins.
+        backgrounds: (P, 3, h, w) uint8 photos (``ssd6d.data.backgrounds.background_tensor``).
+        K: (3, 3) intrinsics of the S x S network image.
+        config: ``CompositionConfig``.
+        device: where the images are composed (the training device).
+    """
+
+    def __init__(self, bank: ViewBank, labeler: PoseLabeler, backgrounds: Tensor, K: Tensor,
+                 config: CompositionConfig, device: torch.device | str = "cpu"):
+        if list(bank.obj_ids) != list(labeler.obj_ids):
+            raise ValueError(f"the view bank holds objects {list(bank.obj_ids)}, the labeler {labeler.obj_ids}")
+        if backgrounds.ndim != 4 or backgrounds.shape[1] != 3 or backgrounds.dtype != torch.uint8:
+            raise ValueError(f"backgrounds must be (P, 3, h, w) uint8, got {tuple(backgrounds.shape)} "
+                             f"{backgrounds.dtype}")
+        self.device = torch.device(device)
+        self.bank, self.labeler, self.config = bank, labeler, config
+        self.rgb, self.alpha = bank.rgb.to(self.device), bank.alpha.to(self.device)
+        self.K = torch.as_tensor(K, dtype=torch.float64).reshape(3, 3)
+        self.K_crop_inv = torch.linalg.inv(bank.K)  # (O, D, 3, 3)
+        self.view_rotations = bank.rotations()  # (V, 3, 3)
+        self.area = bank.area  # (O, V, D)
+        self.backgrounds = backgrounds.to(self.device)
+
+    def sample_poses(self, generator: torch.Generator, n: int) -> dict[str, Tensor]:
+        """``n`` random instances (module docstring), as ``place`` returns them."""
+        cfg, bank = self.config, self.bank
+        O, V, L = bank.rgb.shape[:3]
+
+        def uniform(lo, hi):
+            return lo + (hi - lo) * torch.rand(n, generator=generator, dtype=torch.float64)
+
+        obj = torch.randint(O, (n,), generator=generator)
+        view = torch.randint(V, (n,), generator=generator)
+        light = torch.randint(L, (n,), generator=generator)
+        inplane = torch.deg2rad(uniform(cfg.inplane_min_deg, cfg.inplane_max_deg))
+        z = uniform(*cfg.distance_range)
+        S, m = cfg.image_size, cfg.border_margin
+        pixels = torch.stack([uniform(-m * S, (1 + m) * S), uniform(-m * S, (1 + m) * S),
+                              torch.ones(n, dtype=torch.float64)], -1)
+        t = (pixels @ torch.linalg.inv(self.K).T) * z[:, None]  # rays with unit z, times the depth
+        return self.place(obj, view, light, inplane, t)
+
+    def place(self, obj: Tensor, view: Tensor, light: Tensor, inplane: Tensor, t: Tensor) -> dict[str, Tensor]:
+        """Instances (CPU) of bank objects ``obj`` (n,) at bank views ``view`` (n,) under lightings ``light``
+        (n,), turned by ``inplane`` (n,) radians and placed at ``t`` (n, 3) metres: adds the nearest bank
+        distance ``dist_idx``, the ``distance`` |t|, the pose ``R`` (n, 3, 3) and the homography ``H``
+        (n, 3, 3) from the bank crop to the image."""
+        distances = self.bank.distances
+        distance = t.norm(dim=-1)
+        dist_idx = (distances[None].log() - distance[:, None].log()).abs().argmin(dim=1)
+        scale = distances[dist_idx] / distance
+        turn = ray_rotation(t) @ inplane_rotation(inplane)  # in-plane turn, then the camera turn onto the ray
+        R = turn @ self.view_rotations[view]
+        shrink = torch.diag_embed(torch.stack([scale, scale, torch.ones_like(scale)], -1))
+        H = self.K @ turn @ shrink @ self.K_crop_inv[obj, dist_idx]
+        return dict(obj=obj, view=view, light=light, dist_idx=dist_idx, distance=distance, R=R, t=t, H=H)
+
+    def warp(self, pose: dict[str, Tensor], index: Tensor) -> Tensor:
+        """The instances ``index`` of ``pose`` warped into the S x S image: (N, 4, S, S) RGB and alpha in
+        [0, 1], on the device."""
+        obj, view, light, dist_idx = (pose[k][index].to(self.device) for k in ("obj", "view", "light", "dist_idx"))
+        src = torch.cat([self.rgb[obj, view, light, dist_idx], self.alpha[obj, view, dist_idx][:, None] * 255], 1)
+        S = self.config.image_size
+        return warp_perspective(src.float() / 255, pose["H"][index].float().to(self.device), (S, S),
+                                align_corners=True)
+
+    def backgrounds_batch(self, generator: torch.Generator, batch_size: int) -> Tensor:
+        """(B, 3, S, S) float random square crops of random photos, resized to S."""
+        P, _, h, w = self.backgrounds.shape
+        index = torch.randint(P, (batch_size,), generator=generator)
+        lo, hi = self.config.background_crop
+        side = (lo + (hi - lo) * torch.rand(batch_size, generator=generator)) * min(h, w)
+        x0 = torch.rand(batch_size, generator=generator) * (w - side)
+        y0 = torch.rand(batch_size, generator=generator) * (h - side)
+        x1, y1 = x0 + side - 1, y0 + side - 1
+        corners = torch.stack([torch.stack([x0, y0], -1), torch.stack([x1, y0], -1), torch.stack([x1, y1], -1),
+                               torch.stack([x0, y1], -1)], 1).to(self.device)
+        photos = self.backgrounds[index.to(self.device)].float() / 255
+        S = self.config.image_size
+        return crop_and_resize(photos, corners, (S, S), align_corners=True).clamp(0, 1)
+
+    def compose(self, generator: torch.Generator, batch_size: int) -> tuple[Tensor, list[dict]]:
+        """A batch: images (B, 3, S, S) on the device and one ground-truth dict per image (the keys of
+        ``ssd6d.data.dataset`` samples, on the CPU: boxes, labels, views, inplanes, obj_ids, R, t, K, ...)."""
+        cfg, S = self.config, self.config.image_size
+        B, M = batch_size, cfg.max_objects
+        counts = torch.randint(cfg.min_objects, cfg.max_objects + 1, (B,), generator=generator)
+        in_use = torch.arange(M)[None] < counts[:, None]  # (B, M); after sorting by distance, still these
+        pose = self.sample_poses(generator, B * M)
+        background = self.backgrounds_batch(generator, B)
+
+        # warp only the slots in use; nearest first within each image
+        order = pose["distance"].reshape(B, M).masked_fill(~in_use, math.inf).argsort(dim=1)
+        flat = (order + torch.arange(B)[:, None] * M)[in_use]  # the slots in use, nearest first
+        warped = self.warp(pose, flat)
+        layers = warped.new_zeros(B, M, 4, S, S)
+        layers[in_use.to(self.device)] = warped
+        rgb, alpha = layers[:, :, :3], layers[:, :, 3].clamp(0, 1)
+
+        crop_centre = self.bank.K[:, :, :2, 2][pose["obj"][flat], pose["dist_idx"][flat]]
+        full_area = torch.ones(B, M)  # silhouette pixels in and beyond the image
+        full_area[in_use] = (self.area[pose["obj"][flat], pose["view"][flat], pose["dist_idx"][flat]]
+                             * homography_area_scale(pose["H"][flat], crop_centre)).float()
+        weight, visible, pixels = _front_to_back(alpha)
+        fraction = (pixels / full_area).clamp(max=1.0) * in_use
+        keep = in_use & (fraction >= cfg.min_visib_fract) & (pixels >= cfg.min_visib_pixels)
+        if (keep != in_use).any():  # take the hardly visible ones out; uncovering only adds visibility
+            weight, visible, pixels = _front_to_back(alpha * keep.to(alpha.device)[:, :, None, None])
+            fraction = (pixels / full_area).clamp(max=1.0) * keep
+        images = (weight[:, :, None] * rgb).sum(1) + (1 - weight.sum(1, keepdim=True)) * background
+        position = torch.full((B, M), -1, dtype=torch.long)
+        position[in_use] = torch.arange(len(flat))
+        instance = flat[position[keep]]  # the kept instances, image by image, nearest first
+        ground_truth = self._ground_truth(pose, instance, keep.nonzero()[:, 0], boxes_of_masks(visible).cpu()[keep],
+                                          fraction[keep], B)
+        return images.clamp(0, 1), ground_truth
+
+    def _ground_truth(self, pose: dict, instance: Tensor, image_of: Tensor, boxes: Tensor, fraction: Tensor,
+                      batch_size: int) -> list[dict]:
+        """One ground-truth dict per image from the kept instances (indices into ``pose``)."""
+        obj_ids = torch.tensor(self.bank.obj_ids, dtype=torch.long)[pose["obj"][instance]]
+        R, t = pose["R"][instance], pose["t"][instance]
+        views, inplanes = self.labeler(obj_ids.tolist(), R, t)
+        labels = self.labeler.class_index(obj_ids.tolist())
+        K = self.K.float()
+        targets = []
+        for b in range(batch_size):  # per image, as the dataset samples are
+            rows = image_of == b
+            targets.append({
+                "boxes": boxes[rows], "labels": labels[rows], "views": views[rows], "inplanes": inplanes[rows],
+                "obj_ids": obj_ids[rows], "R": R[rows].float(), "t": t[rows].float(),
+                "visib_fract": fraction[rows], "K": K, "scene_id": 0, "im_id": b,
+            })
+        return targets
+
+
+def _front_to_back(alpha: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Alpha compositing of layers (B, M, S, S) ordered nearest first: each layer's weight in the picture
+    (alpha times the transparency of the layers in front), its visible mask (weight > 0.5) and its visible
+    pixel count (B, M) on the CPU."""
+    B, _, S, _ = alpha.shape
+    transparency = torch.cumprod(torch.cat([alpha.new_ones(B, 1, S, S), 1 - alpha[:, :-1]], 1), 1)
+    weight = alpha * transparency
+    visible = weight > 0.5
+    return weight, visible, visible.flatten(2).sum(-1).cpu().float()

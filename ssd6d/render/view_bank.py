@@ -1,0 +1,166 @@
+"""The per-view render bank: every view of the sphere rendered once per object, on the optical axis.
+
+Conventions as in ``ssd6d``: metres, ``x_cam = R @ x_model + t``, OpenCV camera, views are unit vectors
+object centre -> camera in the object frame.
+
+Each object is rendered at ``rotation_from_view_inplane(view, 0)`` and ``t = (0, 0, d)`` for every view of
+the bank's sphere, every bank distance ``d`` and a few random lightings, into a square ``crop_size`` crop.
+Each (object, distance) gets its own intrinsics ``K`` (principal point at the crop centre, the focal length
+chosen so the object's bounding sphere just fits), so every crop is filled by its object whatever its size.
+
+Why on the axis: turning the camera about its centre moves the image by the homography ``K R K^-1``
+exactly, so an on-axis render warped by ``K_image · R_ray(t) · R_z(in-plane) · diag(s, s, 1) · K_crop^-1``
+is the object at ``t`` with the pose ``R_ray(t) R_z R(view)`` (``s = d / |t|``: the distance change is the
+only approximation, weak perspective, and ``bank_distances`` bound it). ``ssd6d.data.compose`` does that
+warp for whole training batches.
+
+A bank is cached on disk as ``view_bank_<key>.pt``, the key a SHA-256 of the meshes (vertices, faces,
+colours) and the configuration, like ``ssd6d.infer.reference_table``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from torch import Tensor
+from tqdm import tqdm
+
+from ssd6d.geometry.rotation import rotation_from_view_inplane
+from ssd6d.geometry.views import view_sphere
+
+_CACHE_FORMAT = 1
+CROP_MARGIN_PX = 1.5  # the bounding sphere's image stays this far inside the crop
+
+
+@dataclass(frozen=True)
+class ViewBankConfig:
+    """What a bank holds: ``view_level`` / ``hemisphere`` (its sphere), ``distances`` (metres, along the
+    axis), ``crop_size`` pixels, ``num_lights`` random lightings (stream ``light_seed``)."""
+
+    view_level: int = 2
+    hemisphere: bool = True
+    distances: tuple[float, ...] = (0.5,)
+    crop_size: int = 128
+    num_lights: int = 4
+    light_seed: int = 0
+
+    def __post_init__(self):
+        if not self.distances or min(self.distances) <= 0:
+            raise ValueError(f"bank distances must be positive metres, got {self.distances}")
+        if self.crop_size < 8 or self.num_lights < 1:
+            raise ValueError(f"need crop_size >= 8 and num_lights >= 1, got {self.crop_size}, {self.num_lights}")
+
+
+@dataclass(frozen=True, eq=False)
+class ViewBank:
+    """On-axis renders of O objects at V views, D distances and L lightings, c x c pixels.
+
+    obj_ids: O ids (index o is ``obj_ids[o]``); views: (V, 3) float64; distances: (D,) float64 metres;
+    rgb: (O, V, L, D, 3, c, c) uint8; alpha: (O, V, D, c, c) bool silhouettes (light does not move them);
+    K: (O, D, 3, 3) float64 intrinsics of the crops; area: (O, V, D) float silhouette pixels.
+    """
+
+    obj_ids: tuple[int, ...]
+    views: Tensor
+    distances: Tensor
+    rgb: Tensor
+    alpha: Tensor
+    K: Tensor
+
+    @property
+    def area(self) -> Tensor:
+        return self.alpha.flatten(-2).sum(-1).float()
+
+    def rotations(self) -> Tensor:
+        """(V, 3, 3) float64: the on-axis pose of every bank view (in-plane 0)."""
+        return rotation_from_view_inplane(self.views, torch.zeros(len(self.views), dtype=torch.float64))
+
+    def nbytes(self) -> int:
+        return self.rgb.numel() + self.alpha.numel()
+
+
+def crop_intrinsics(radius: float, distance: float, crop_size: int) -> np.ndarray:
+    """(3, 3) K of a ``crop_size`` square crop whose centre is the optical axis and in which a sphere of
+    ``radius`` at ``distance`` (its centre on the axis) fits with ``CROP_MARGIN_PX`` to spare."""
+    if distance <= radius:
+        raise ValueError(f"bank distance {distance} m is inside the object's bounding sphere ({radius:.3f} m)")
+    half_angle_tan = radius / math.sqrt(distance**2 - radius**2)  # tangent of the sphere's angular radius
+    focal = (crop_size / 2 - CROP_MARGIN_PX) / half_angle_tan
+    centre = (crop_size - 1) / 2  # pixel centres at integers
+    return np.array([[focal, 0.0, centre], [0.0, focal, centre], [0.0, 0.0, 1.0]])
+
+
+def bank_key(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig) -> str:
+    """Hex SHA-256 (32 digits) of the meshes' geometry and colours and the configuration."""
+    digest = hashlib.sha256(f"ssd6d-view-bank-v{_CACHE_FORMAT};{sorted(asdict(config).items())}".encode())
+    for obj_id in sorted(meshes):
+        mesh = meshes[obj_id]
+        digest.update(f"obj{obj_id}".encode())
+        digest.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+        digest.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+        colors = getattr(mesh.visual, "vertex_colors", None)
+        if colors is not None:
+            digest.update(np.ascontiguousarray(colors).tobytes())
+    return digest.hexdigest()[:32]
+
+
+def render_view_bank(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, progress: bool = True) -> ViewBank:
+    """Render the bank of ``meshes`` ({obj_id: mesh in metres}); see the module docstring."""
+    from ssd6d.render.renderer import Renderer, random_light
+
+    obj_ids = tuple(sorted(meshes))
+    views = view_sphere(config.view_level, config.hemisphere).double()
+    rotations = rotation_from_view_inplane(views, torch.zeros(len(views), dtype=torch.float64)).numpy()
+    rng = np.random.default_rng(config.light_seed)
+    lights = [random_light(rng) for _ in range(config.num_lights)]
+    c, O, V, L, D = config.crop_size, len(obj_ids), len(views), len(lights), len(config.distances)
+    rgb = torch.zeros(O, V, L, D, 3, c, c, dtype=torch.uint8)
+    alpha = torch.zeros(O, V, D, c, c, dtype=torch.bool)
+    K = torch.zeros(O, D, 3, 3, dtype=torch.float64)
+    bar = tqdm(total=O * V * D * L, desc="view bank", unit="render", disable=not progress)
+    with Renderer(meshes, c, c) as renderer:
+        for o, obj_id in enumerate(obj_ids):
+            radius = float(np.linalg.norm(meshes[obj_id].vertices, axis=1).max())
+            for d, distance in enumerate(config.distances):
+                K_crop = crop_intrinsics(radius, distance, c)
+                K[o, d] = torch.from_numpy(K_crop)
+                t = np.array([[0.0, 0.0, distance]])
+                for v in range(V):
+                    for l_index, light in enumerate(lights):
+                        result = renderer.render([obj_id], rotations[v : v + 1], t, K_crop, light=light)
+                        rgb[o, v, l_index, d] = torch.from_numpy(
+                            np.clip(result.rgb * 255 + 0.5, 0, 255).astype(np.uint8)).permute(2, 0, 1)
+                        bar.update()
+                    alpha[o, v, d] = torch.from_numpy(result.masks_visib[0])
+    bar.close()
+    return ViewBank(obj_ids, views, torch.tensor(config.distances, dtype=torch.float64), rgb, alpha, K)
+
+
+def load_or_render_view_bank(
+    meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, cache_dir: str | Path | None = "~/.cache/ssd6d",
+    progress: bool = True,
+) -> ViewBank:
+    """The bank of ``meshes`` under ``config``, read from ``cache_dir`` when cached there, else rendered
+    (and written there atomically). ``cache_dir=None`` always renders."""
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir).expanduser() / f"view_bank_{bank_key(meshes, config)}.pt"
+        if path.is_file():
+            payload = torch.load(path, weights_only=True)
+            return ViewBank(tuple(payload["obj_ids"]), payload["views"], payload["distances"], payload["rgb"],
+                            payload["alpha"], payload["K"])
+    bank = render_view_bank(meshes, config, progress)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        torch.save(dict(obj_ids=list(bank.obj_ids), views=bank.views, distances=bank.distances, rgb=bank.rgb,
+                        alpha=bank.alpha, K=bank.K), tmp)
+        os.replace(tmp, path)
+    return bank
