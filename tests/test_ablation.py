@@ -21,7 +21,7 @@ INFER = {
     "pre_nms_top_k": 100,
     "top_views": 3,
     "top_inplanes": 3,
-    "off_axis": False,
+    "off_axis": True,
     "box_fit_iterations": 3,
     "z_ref": 0.5,
     "cache_dir": None,

@@ -4,8 +4,9 @@ from ssd6d.data.bop import load_frames, read_results_csv
 from ssd6d.demo import DEMO_NAMES, demo_config, run_demo
 
 TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val_every=4", "train.log_every=2",
-        "train.checkpoint_every=2", "train.progress=false", "data.num_images=6", "data.val_images=2",
-        "data.workers=0", "demo.test_images=2", "demo.infer.score_threshold=0.0", "demo.infer.top_k=2"]
+        "train.checkpoint_every=2", "train.progress=false", "data.val_images=2", "data.compose.crop_size=48",
+        "data.compose.num_lights=1", "data.compose.cache_dir=null", "demo.test_images=2",
+        "demo.infer.score_threshold=0.0", "demo.infer.top_k=2"]
 
 
 def test_the_demo_defaults_fit_its_time_budget():

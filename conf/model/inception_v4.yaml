@@ -7,3 +7,4 @@ freeze_backbone: false
 trainable_stages: 0      # with freeze_backbone: the last k timm stages still train
 aspect_ratios: null
 scales: null
+head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each map's predictor

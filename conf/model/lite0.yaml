@@ -11,3 +11,4 @@ freeze_backbone: true    # fix the timm layers (weights and BatchNorm statistics
 trainable_stages: 2      # ... except the last 2 of its 7 stages; 0 = train only the extra layers and heads
 aspect_ratios: null      # null = SSD300's per-map ratios
 scales: null             # null = linear 0.1..0.9
+head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each map's predictor

@@ -7,3 +7,4 @@ freeze_backbone: false   # true = train only the extra layers and heads
 trainable_stages: 0      # with freeze_backbone: the last k timm stages still train
 aspect_ratios: null      # null = SSD300's per-map ratios
 scales: null             # null = linear 0.1..0.9
+head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each map's predictor

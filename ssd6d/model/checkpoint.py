@@ -34,9 +34,9 @@ FORMAT, VERSION = "ssd6d-checkpoint", 1
 META_KEYS = ("obj_ids", "view_level", "hemisphere", "inplane_min_deg", "inplane_max_deg", "inplane_step_deg",
              "image_size", "K", "width", "height", "dataset_root")
 ARCHITECTURE_KEYS = ("backbone", "num_classes", "num_views", "num_inplanes", "image_size", "freeze_backbone",
-                     "trainable_stages", "aspect_ratios", "scales")
+                     "trainable_stages", "aspect_ratios", "scales", "head_channels")
 # architecture keys added after version 1 files were first written, with the value older files mean
-ARCHITECTURE_DEFAULTS = {"trainable_stages": 0}
+ARCHITECTURE_DEFAULTS = {"trainable_stages": 0, "head_channels": 0}
 
 
 def complete_model_config(model_config: dict) -> dict:
@@ -56,12 +56,14 @@ def build_ssd6d(
     aspect_ratios: list[list[float]] | None = None,
     scales: list[float] | None = None,
     trainable_stages: int = 0,
+    head_channels: int = 0,
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
-    ``image_size`` to ``priors`` explicitly). Raises ValueError for an input too small for the backbone."""
+    ``image_size`` to ``priors`` explicitly); ``head_channels`` as in ``SSD6D``. Raises ValueError for an
+    input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
     kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}
@@ -69,7 +71,7 @@ def build_ssd6d(
         backbone, pretrained=pretrained, freeze=freeze_backbone, trainable_stages=trainable_stages, **kwargs
     )
     net.feature_sizes(image_size)  # raises when the maps would vanish
-    return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales)
+    return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels)
 
 
 def _unwrap(model: nn.Module) -> nn.Module:

@@ -1,6 +1,7 @@
 """SSD-6D prediction heads: one 3x3 convolution per feature map predicting, for each default box,
 ``C + 1`` class logits (index 0 = background), ``V`` view logits, ``R`` in-plane logits and 4 box offsets
-(``ssd6d.geometry.boxes`` encoding).
+(``ssd6d.geometry.boxes`` encoding). The paper's heads are that one convolution (``hidden_channels=0``);
+``hidden_channels > 0`` puts a 3x3 convolution + BatchNorm + ReLU of that width before it, per map.
 
 Outputs are flattened map by map, row-major over locations, then box: the order of
 ``ssd6d.model.priors.default_boxes``, so prediction ``a`` belongs to default box ``a``.
@@ -23,6 +24,7 @@ class PredictionHeads(nn.Module):
         num_classes: int,
         num_views: int,
         num_inplanes: int,
+        hidden_channels: int = 0,
     ):
         super().__init__()
         if len(in_channels) != len(boxes_per_location):
@@ -33,10 +35,17 @@ class PredictionHeads(nn.Module):
             )
         self.splits = (num_classes + 1, num_views, num_inplanes, 4)
         per_box = sum(self.splits)
-        self.convs = nn.ModuleList(
-            nn.Conv2d(c, k * per_box, kernel_size=3, padding=1)
-            for c, k in zip(in_channels, boxes_per_location)
-        )
+        def head(c: int, k: int) -> nn.Module:
+            if hidden_channels <= 0:
+                return nn.Conv2d(c, k * per_box, kernel_size=3, padding=1)
+            return nn.Sequential(
+                nn.Conv2d(c, hidden_channels, kernel_size=3, padding=1, bias=False),
+                nn.BatchNorm2d(hidden_channels),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(hidden_channels, k * per_box, kernel_size=3, padding=1),
+            )
+
+        self.convs = nn.ModuleList(head(c, k) for c, k in zip(in_channels, boxes_per_location))
 
     def forward(self, maps: list[torch.Tensor]) -> tuple[torch.Tensor, ...]:
         if len(maps) != len(self.convs):

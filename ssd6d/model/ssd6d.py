@@ -23,7 +23,8 @@ from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, boxes_per_location, defaul
 
 class SSD6D(nn.Module):
     """SSD-6D. ``aspect_ratios`` (one list per map, default ``DEFAULT_ASPECT_RATIOS`` for six maps) fixes
-    the boxes per location; ``scales`` (maps + 1 fractions of the image side) default to ``linear_scales``.
+    the boxes per location; ``scales`` (maps + 1 fractions of the image side) default to ``linear_scales``;
+    ``head_channels``: see ``PredictionHeads`` (0 = the paper's single 3x3 convolution per map).
     """
 
     def __init__(
@@ -34,6 +35,7 @@ class SSD6D(nn.Module):
         num_inplanes: int,
         aspect_ratios: list[list[float]] | None = None,
         scales: list[float] | None = None,
+        head_channels: int = 0,
     ):
         super().__init__()
         num_maps = len(backbone.out_channels)
@@ -57,6 +59,7 @@ class SSD6D(nn.Module):
             num_classes,
             num_views,
             num_inplanes,
+            head_channels,
         )
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)

@@ -22,7 +22,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import complete_model_config, read_checkpoint, save_checkpoint
 from ssd6d.training.batches import TrainingBatch
 from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST
 from ssd6d.training.distributed import (
@@ -108,7 +108,7 @@ class Trainer:
     def restore(self, path: str | Path) -> None:
         """Continue from checkpoint ``path``: weights, optimiser, schedule, step and best score."""
         payload = read_checkpoint(path, map_location=self.context.device)
-        if payload["model_config"] != self.model_config:
+        if complete_model_config(payload["model_config"]) != complete_model_config(self.model_config):
             raise ValueError(f"resume={path}: its model {payload['model_config']} differs from the configured "
                              f"{self.model_config}")
         if payload["meta"]["obj_ids"] != self.meta["obj_ids"]:

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from ssd6d.data.bop import GtInstance, object_model_from_mesh
 from ssd6d.data.dataset import PoseLabeler, make_sample
 from ssd6d.geometry.rotation import nearest_view_inplane, ray_relative_rotation, ray_rotation
-from scipy.spatial.transform import Rotation
 
 
 @pytest.fixture(scope="module")

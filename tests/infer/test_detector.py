@@ -129,3 +129,15 @@ def test_bad_inputs(objects, detector):
             torch.zeros(2, 8),
             torch.zeros(2, dtype=torch.long),
         )
+
+
+def test_off_axis_correction_is_on_by_default(detector):
+    """Networks are trained on ray-relative labels: the decoder and conf/detect.yaml correct by default."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    assert detector.decoder.off_axis is True
+    assert PoseDecoder(detector.decoder.priors, 96, [3, 7], detector.decoder.tables).off_axis is True
+    detect_yaml = Path(__file__).parents[2] / "conf" / "detect.yaml"
+    assert OmegaConf.load(detect_yaml).infer.off_axis is True

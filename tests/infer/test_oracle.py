@@ -18,7 +18,7 @@ import torch
 import trimesh
 from torchvision.ops import box_iou
 
-from ssd6d.data.bop import load_scene
+from ssd6d.data.bop import load_models, load_scene
 from ssd6d.data.synth import SceneConfig, sample_poses, scaled_kinect_K
 from ssd6d.data.targets import match_default_boxes
 from ssd6d.eval.pose import add, adds
@@ -218,11 +218,14 @@ def test_oracle_recovers_synthetic_poses(decoders, lmo_models, level, off_axis):
     summary(f"synthetic level {level} off_axis={off_axis}", result)
     assert result["found"].all()
     bound = math.degrees(covering_radius(level) + INPLANE_STEP / 2)
-    in_range = result["in_range"]
+    # an instance without a default box (another one overlaps it more) cannot be detected: no bound for it
+    in_range = result["in_range"] & result["assigned"]
     # With the correction, the ray is that of the estimated translation, not the true one: a small extra.
     slack = 0.5 if off_axis else 1e-3
     assert (result["rot_deg"][in_range] <= bound + slack).all(), result["rot_deg"][in_range].max()
-    if level == 3:  # the training labels' resolution: ray-relative as good as on-axis
+    if level == 3 and off_axis:
+        # Ray-relative labels (the default) of the sampler's poses: as good as the on-axis ones were when the
+        # sampler drew on-axis poses (median 3.6, p95 4.7 deg); measured median 3.4, p95 4.7 deg.
         rot = result["rot_deg"]
         assert rot.median() <= 4.0 and torch.quantile(rot, 0.95) <= 6.0, (rot.median(), torch.quantile(rot, 0.95))
     if level >= 2:
@@ -288,8 +291,16 @@ def test_symmetric_eggbox_uses_only_its_canonical_views(decoders, lmo_models):
     assert (plain > 90).any()
 
 
+# BOP's boxes count pixel indices (w = last - first column), ours are pixel edges (x2 = last column + 1, as
+# ssd6d.data.synth's boxes and the network's targets): BOP's bbox_obj is 1 px narrower and lower than the
+# projected mesh (test_bop_boxes_are_one_pixel_short_of_the_projected_mesh), which alone biases the
+# box-to-depth step by ~1 % (~+17 mm on LM-O) and halves the ADD < 0.1 d rate of every setting.
+BOP_BOX_TO_PIXEL_EDGES = (0.0, 0.0, 1.0, 1.0)
+
+
 def lmo_instances(lmo_dir, models):
-    """The 20 real LM-O frames' ground truth with BOP's bbox_obj boxes; their K (all frames share it)."""
+    """The 20 real LM-O frames' ground truth with BOP's bbox_obj boxes turned into pixel-edge boxes (x2, y2
+    + 1 px, as a network trained on this project's boxes predicts them); their K (all frames share it)."""
     frames = load_scene(lmo_dir, 2)
     Ks = np.stack([f.K for f in frames])
     assert np.allclose(Ks, Ks[0])
@@ -303,10 +314,28 @@ def lmo_instances(lmo_dir, models):
                 torch.tensor([i.obj_id for i in inst]),
                 torch.from_numpy(u @ vt),
                 torch.from_numpy(np.stack([i.t for i in inst])),
-                torch.from_numpy(np.stack([i.bbox_obj for i in inst])),
+                torch.from_numpy(np.stack([i.bbox_obj for i in inst]) + BOP_BOX_TO_PIXEL_EDGES),
             )
         )
     return torch.from_numpy(Ks[0]), images
+
+
+def test_bop_boxes_are_one_pixel_short_of_the_projected_mesh(lmo_dir):
+    """The reason for BOP_BOX_TO_PIXEL_EDGES, against the full meshes' projection (trimesh vertices, K): on
+    LM-O's instances inside the image, bbox_obj's x1, y1 agree and its x2, y2 are 1 px short on average.
+    If ssd6d.data.bop ever reads BOP boxes as pixel edges itself, this fails: drop the correction then."""
+    models = load_models(lmo_dir)
+    offsets = []
+    for frame in load_scene(lmo_dir, 2):
+        for inst in frame.instances:
+            X = models[inst.obj_id].mesh.vertices @ inst.R.T + inst.t
+            uv = X[:, :2] / X[:, 2:] * frame.K[[0, 1], [0, 1]] + frame.K[:2, 2]
+            box = np.concatenate([uv.min(0), uv.max(0)])
+            if inst.bbox_obj[2] > inst.bbox_obj[0] and (box[:2] >= 0).all() and box[2] < 639 and box[3] < 479:
+                offsets.append(inst.bbox_obj - box)
+    mean = np.mean(offsets, axis=0)
+    assert len(offsets) > 100
+    np.testing.assert_allclose(mean, -np.array(BOP_BOX_TO_PIXEL_EDGES), atol=0.1)
 
 
 @pytest.mark.parametrize(
@@ -319,8 +348,12 @@ def lmo_instances(lmo_dir, models):
     ],
 )
 def test_oracle_on_real_lmo_ground_truth(decoders, lmo_models, lmo_dir, level, off_axis):
-    """Real poses and BOP's boxes: every instance is found; with in-range labels the best pose is within
-    the sampling bound; most best poses already pass ADD(-S) < 10 % of the diameter."""
+    """Real poses and BOP's boxes (as pixel edges): every instance is found; with in-range labels the best
+    pose is within the sampling bound; most best poses already pass ADD(-S) < 10 % of the diameter.
+
+    Measured ADD < 0.1 d at level 3: 0.720 with ray-relative labels (off_axis=True, the default), 0.764 with
+    on-axis ones; the gap is mostly LM-O's 8/157 ray-relative in-plane angles beyond the +-45 deg bins (2/157
+    on-axis). With BOP's boxes as read (1 px short) it was 0.389 and 0.465."""
     K, images = lmo_instances(lmo_dir, lmo_models)
     result = run_oracle(decoders(level, off_axis), lmo_models, K, images, relative_to_ray=off_axis)
     summary(f"LM-O level {level} off_axis={off_axis}", result)
@@ -348,4 +381,4 @@ def test_oracle_on_real_lmo_ground_truth(decoders, lmo_models, lmo_dir, level, o
     )
     assert adds_ok.float().mean() > (0.5 if level == 3 else 0.4)
     if level == 3:  # ray-relative labels (the default) as good as the on-axis ones
-        assert add_ok.float().mean() >= 0.46, add_ok.float().mean()
+        assert add_ok.float().mean() >= 0.65, add_ok.float().mean()

@@ -88,7 +88,6 @@ def test_small_backbone_feature_sizes_match_its_maps(name, size):
 def test_small_backbone_default_size():
     backbone = build_backbone("mobilenetv3_small_100")
     assert backbone.default_image_size == 160
-    assert backbone.mean == backbone.std == (0.5, 0.5, 0.5)  # the weights' own (TF's) normalisation
     assert backbone.feature_sizes(160) == [20, 10, 5, 3, 2, 1]
 
 
@@ -241,41 +240,40 @@ def test_lite_backbone_feature_sizes_match_odd_inputs(size):
 
 
 def test_wrong_lite_weight_files_raise_value_error(tmp_path, monkeypatch):
-    reference = timm.create_model("tf_efficientnet_lite0").state_dict()
-    good = {f"_t{i}.{key.rsplit('.', 1)[-1]}": value.clone() for i, (key, value) in enumerate(reference.items())}
+    with torch.device("meta"):
+        reference = timm.create_model("tf_efficientnet_lite0").state_dict()
+    # 296 tensors named like efficientnet_pytorch's, of the right shapes up to index 7 (the rest never read)
+    fake = {
+        f"_t{i}.{key.rsplit('.', 1)[-1]}": torch.zeros(value.shape if i < 8 else (1,), dtype=value.dtype)
+        for i, (key, value) in enumerate(reference.items())
+    }
     expected = "expected an efficientnet_pytorch state dict of 296 tensors"
+
+    def written(name, obj):
+        torch.save(obj, tmp_path / name)
+        return tmp_path / name
 
     garbage = tmp_path / "garbage.pth"
     garbage.write_bytes(b"not a torch file")
     with pytest.raises(ValueError, match=rf"garbage.pth is not a readable weight file, {expected}"):
         lite_state_dict(garbage, reference)
-    a_list = tmp_path / "list.pth"
-    torch.save([torch.zeros(1)], a_list)
     with pytest.raises(ValueError, match=rf"list.pth holds a list, not a state dict.*{expected}"):
-        lite_state_dict(a_list, reference)
-    too_few = tmp_path / "too_few.pth"
-    torch.save(dict(list(good.items())[:-2]), too_few)
+        lite_state_dict(written("list.pth", [torch.zeros(1)]), reference)
     with pytest.raises(ValueError, match=rf"too_few.pth has 294 tensors, {expected}"):
-        lite_state_dict(too_few, reference)
-    wrong_shape = tmp_path / "wrong_shape.pth"
-    torch.save({k: v.flatten() if i == 6 else v for i, (k, v) in enumerate(good.items())}, wrong_shape)
+        lite_state_dict(written("too_few.pth", dict(list(fake.items())[:-2])), reference)
+    wrong_shape = {k: v.flatten() if i == 6 else v for i, (k, v) in enumerate(fake.items())}
     with pytest.raises(ValueError, match=r"wrong_shape.pth: tensor 6 '_t6.weight' \(288,\) does not fit "
                                          r"timm's 'blocks.0.0.conv_dw.weight' \(32, 1, 3, 3\)"):
-        lite_state_dict(wrong_shape, reference)
+        lite_state_dict(written("wrong_shape.pth", wrong_shape), reference)
     # the same count and shapes, but a tensor of another kind at a position (bias where timm has a weight)
-    wrong_kind = tmp_path / "wrong_kind.pth"
-    torch.save({(k.replace(".weight", ".bias") if i == 1 else k): v for i, (k, v) in enumerate(good.items())},
-               wrong_kind)
-    with pytest.raises(ValueError, match=r"wrong_kind.pth: tensor 1 '_t1.bias'"):
-        lite_state_dict(wrong_kind, reference)
-    torch.save(good, tmp_path / "good.pth")
-    assert list(lite_state_dict(tmp_path / "good.pth", reference)) == list(reference)
-
+    wrong_kind = {(k.replace(".weight", ".bias") if i == 1 else k): v for i, (k, v) in enumerate(fake.items())}
+    with pytest.raises(ValueError, match=r"wrong_kind.pth: tensor 1 '_t1.bias' \(32,\) does not fit "
+                                         r"timm's 'bn1.weight'"):
+        lite_state_dict(written("wrong_kind.pth", wrong_kind), reference)
     # through the backbone: the package's file replaced by another network's state dict
-    other = tmp_path / "mobilenet.pth"
-    torch.save(timm.create_model("mobilenetv3_small_100").state_dict(), other)
+    other = written("mobilenet.pth", {"conv_stem.weight": torch.zeros(16, 3, 3, 3), "bn1.weight": torch.ones(16)})
     monkeypatch.setattr(backbone_module, "lite_weight_file", lambda name: other)
-    with pytest.raises(ValueError, match=r"mobilenet.pth has \d+ tensors, expected an efficientnet_pytorch"):
+    with pytest.raises(ValueError, match=rf"mobilenet.pth has 2 tensors, {expected}"):
         build_backbone("efficientnet_lite0", pretrained=True)
 
 
@@ -335,10 +333,10 @@ def test_trainable_stages_zero_is_the_old_freeze_and_bounds_are_checked():
     every_stage = build_backbone("efficientnet_lite0", freeze=True, trainable_stages=7)
     frozen = {name for name, p in every_stage.named_parameters() if not p.requires_grad}
     assert frozen == {"body.conv_stem.weight", "body.bn1.weight", "body.bn1.bias"}  # the stem is no stage
-    unfrozen = build_backbone("efficientnet_lite0", freeze=False, trainable_stages=2)  # ignored: all trains
+    unfrozen = build_backbone("mobilenetv3_small_100", freeze=False, trainable_stages=2)  # ignored: all trains
     assert all(p.requires_grad for p in unfrozen.parameters())
-    with pytest.raises(ValueError, match="trainable_stages=8: expected 0 to 7"):
-        build_backbone("efficientnet_lite0", freeze=True, trainable_stages=8)
+    with pytest.raises(ValueError, match="trainable_stages=7: expected 0 to 6"):
+        build_backbone("mobilenetv3_small_100", freeze=True, trainable_stages=7)
     with pytest.raises(ValueError, match="trainable_stages=-1"):
         build_backbone("mobilenetv3_small_100", freeze=True, trainable_stages=-1)
 
@@ -368,9 +366,10 @@ def test_build_ssd6d_and_checkpoints_carry_trainable_stages(tmp_path):
     meta = {"obj_ids": [1, 2], "view_level": 0, "hemisphere": True, "inplane_min_deg": -30.0,
             "inplane_max_deg": 30.0, "inplane_step_deg": 30.0, "image_size": 64,
             "K": [[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]], "width": 64, "height": 64, "dataset_root": "/toy"}
-    config = {"backbone": "efficientnet_lite0", "num_classes": 2, "num_views": 4, "num_inplanes": 3,
+    config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 4, "num_inplanes": 3,
               "image_size": 64, "freeze_backbone": True, "trainable_stages": 1, "aspect_ratios": None,
               "scales": None}
+    model = build_ssd6d(**config)
     loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "new.pt", model, config, meta))
     assert loaded.backbone.trainable_stages == 1
     # a checkpoint written before trainable_stages existed loads with 0

@@ -43,3 +43,17 @@ def test_bad_arguments():
     heads = PredictionHeads([8], [4], 3, 5, 2)
     with pytest.raises(ValueError, match="expected 1 feature maps"):
         heads([torch.zeros(1, 8, 2, 2)] * 2)
+
+
+def test_hidden_layer_heads_keep_the_output_layout_and_widen_the_receptive_field():
+    heads = PredictionHeads([3, 5], [2, 1], num_classes=2, num_views=4, num_inplanes=3, hidden_channels=8)
+    maps = [torch.randn(2, 3, 6, 6), torch.randn(2, 5, 2, 2)]
+    cls, view, inplane, offsets = heads(maps)
+    assert cls.shape == (2, 6 * 6 * 2 + 2 * 2, 3) and view.shape[-1] == 4 and inplane.shape[-1] == 3
+    assert offsets.shape == (2, 76, 4)
+    heads.eval()
+    # two stacked 3x3 convolutions see 5x5: a change two cells away reaches the output, three cells not
+    probe = [maps[0].clone(), maps[1]]
+    probe[0][:, :, 0, 0] += 10.0
+    changed = (heads(probe)[0] - heads(maps)[0]).abs().sum(-1)[0, :72].reshape(6, 6, 2).sum(-1) > 1e-6
+    assert changed[2, 2] and not changed[3, 3]

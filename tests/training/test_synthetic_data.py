@@ -6,6 +6,7 @@ import torch
 import trimesh
 
 from ssd6d.data.synth import scaled_kinect_K
+from ssd6d.training.batches import CollateWithTargets, ComposedBatches, LoaderBatches
 from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects
 
 TINY = dict(image_size=48, num_images=2, val_images=1, width=64, height=48, view_level=1, inplane_min_deg=-30.0,
@@ -51,3 +52,20 @@ def test_pregenerated_folder_holds_the_online_scenes_and_validation_is_held_out(
     val = online.val_dataset()
     assert len(val) == 1
     assert not torch.equal(val[0]["image"], rendered[0]["image"])
+
+
+def test_composed_batches_by_default_config_and_loader_batches_otherwise(toy_root):
+    composed = SyntheticTrainingData(toy_root, **TINY, compose=dict(bank_view_level=0, crop_size=32, num_lights=1,
+                                                                     cache_dir=None, prefetch=False))
+    composed.prepare()
+    priors = torch.tensor([[0.0, 0.0, 24.0, 24.0], [12.0, 12.0, 48.0, 48.0]])
+    batches = composed.train_batches(CollateWithTargets(priors), batch_size=3)
+    assert isinstance(batches, ComposedBatches)
+    batch = next(batches(first_step=0))
+    assert batch.images.shape == (3, 3, 48, 48) and batch.targets.labels.shape == (3, 2)
+    assert composed.view_bank().obj_ids == tuple(composed.obj_ids)
+    # the composer's K is the training K scaled to the network input, as the validation renders are
+    expected = np.diag([48 / 64, 48 / 48, 1.0]) @ scaled_kinect_K(64, 48)
+    np.testing.assert_allclose(composed.composer().K.numpy(), expected)
+    online = SyntheticTrainingData(toy_root, **TINY)
+    assert isinstance(online.train_batches(CollateWithTargets(priors), batch_size=2), LoaderBatches)
