@@ -7,8 +7,11 @@ Conventions (the whole package uses them; this module is the only place that see
   depth PNG * ``depth_scale``); everything returned here is in metres, and converted back when written.
 - Pose: ``x_cam = R @ x_model + t`` (BOP ``cam_R_m2c``, ``cam_t_m2c``), OpenCV camera
   (x right, y down, z forward).
-- Boxes: ``xyxy`` pixels ``(x, y, x + w, y + h)`` in the code, BOP ``xywh`` in the files. BOP's marker
-  for "no visible pixel", ``[-1, -1, -1, -1]``, is kept as ``[-1, -1, -1, -1]`` in both forms.
+- Boxes: ``xyxy`` pixel edges in the code (``x2`` = last column + 1, as ``ssd6d.data.synth`` and
+  ``ssd6d.data.compose`` measure masks), BOP ``xywh`` in the files, where ``w`` = last column - first (the
+  BOP toolkit's ``calc_2d_bbox``): read as ``(x, y, x + w + 1, y + h + 1)``, written as
+  ``(x1, y1, x2 - x1 - 1, y2 - y1 - 1)``. BOP's marker for "no visible pixel", ``[-1, -1, -1, -1]``, is
+  kept as ``[-1, -1, -1, -1]`` in both forms.
 - Images: ``Frame.read_rgb`` gives a torch ``(3, H, W)`` float RGB tensor in [0, 1].
 
 A malformed or missing file raises :class:`BopFormatError` naming the file, the key and what was
@@ -99,17 +102,19 @@ def _int_keys(table: Any, path: Path) -> dict[int, Any]:
 
 
 def _box_xyxy(value: Any, key: str, where: str) -> np.ndarray:
+    """BOP ``xywh`` (w = last column - first) as an xyxy pixel-edge box (x2 = last column + 1)."""
     x, y, w, h = _numbers(value, 4, key, where)
     if (x, y, w, h) == _NO_BOX:
         return np.array(_NO_BOX)
-    return np.array([x, y, x + w, y + h])
+    return np.array([x, y, x + w + 1, y + h + 1])
 
 
 def _box_xywh(box: np.ndarray) -> list[float]:
+    """An xyxy pixel-edge box as BOP ``xywh`` (w = last column - first), the inverse of ``_box_xyxy``."""
     x1, y1, x2, y2 = (float(v) for v in box)
     if (x1, y1, x2, y2) == _NO_BOX:
         return list(_NO_BOX)
-    return [_compact(v) for v in (x1, y1, x2 - x1, y2 - y1)]
+    return [_compact(v) for v in (x1, y1, x2 - x1 - 1, y2 - y1 - 1)]
 
 
 def _compact(value: float) -> int | float:
@@ -291,8 +296,9 @@ def object_model_from_mesh(obj_id: int, mesh: trimesh.Trimesh, **symmetries: Any
 class GtInstance:
     """One annotated object in an image.
 
-    R: (3, 3) float64 ``cam_R_m2c``; t: (3,) metres. ``bbox_obj`` / ``bbox_visib``: (4,) xyxy pixels
-    of the whole / visible projection; these and ``visib_fract`` are None without scene_gt_info.json.
+    R: (3, 3) float64 ``cam_R_m2c``; t: (3,) metres. ``bbox_obj`` / ``bbox_visib``: (4,) xyxy pixel-edge
+    boxes (x2 = last column + 1) of the whole / visible projection; these and ``visib_fract`` are None
+    without scene_gt_info.json.
     """
 
     obj_id: int
@@ -550,8 +556,8 @@ class SceneWriter:
         """Add one image.
 
         rgb: (H, W, 3) uint8, or float in [0, 1]; K: (3, 3); depth: (H, W) metres, 0 = no value.
-        Every instance needs ``bbox_obj``, ``bbox_visib`` (xyxy) and ``visib_fract``. Give depth for
-        every frame of a scene or for none (BOP readers expect one depth image per rgb image).
+        Every instance needs ``bbox_obj``, ``bbox_visib`` (xyxy pixel edges) and ``visib_fract``. Give depth
+        for every frame of a scene or for none (BOP readers expect one depth image per rgb image).
         """
         if im_id in self._gt:
             raise ValueError(f"{self.scene_dir}: image {im_id} is already written")

@@ -1,10 +1,11 @@
 """ssd6d.infer: network outputs -> 2D detections (thresholds, per-class NMS, top-k) -> per-detection pools of
 6D pose hypotheses (top views x top in-plane angles, translation from the box via cached reference tables)."""
 
+from ssd6d.geometry.rotation import ray_rotation
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.detector import Detector, PoseDecoder, object_view_mask
-from ssd6d.infer.pool import HypothesisPool, hypothesis_pool, ray_rotation
+from ssd6d.infer.pool import HypothesisPool, hypothesis_pool
 from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR, ReferenceTable
 
 __all__ = [

@@ -17,10 +17,9 @@ stream, so the composition's approximations are measured, not assumed. All label
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import math
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import torch

@@ -27,6 +27,7 @@ from ssd6d.data.bop import (
     write_results_csv,
     write_scene,
 )
+from ssd6d.data.synth import _box_of_mask
 
 # ----------------------------------------------------------------------------------------------
 # Real data: the LM-O slice
@@ -85,8 +86,9 @@ def test_lmo_frames(lmo_dir):
     first = frames[0].instances[0]  # scene_gt(_info).json, image 3, instance 0
     assert frames[0].im_id == 3 and first.obj_id == 1
     np.testing.assert_allclose(first.t, [0.16168945982, -0.11374032768, 1.11283112737])
-    np.testing.assert_allclose(first.bbox_obj, [388, 164, 388 + 34, 164 + 45])
-    np.testing.assert_allclose(first.bbox_visib, [401, 164, 401 + 20, 164 + 33])
+    # scene_gt_info.json: bbox_obj [388, 164, 34, 45], bbox_visib [401, 164, 20, 33] (w = last - first column)
+    np.testing.assert_allclose(first.bbox_obj, [388, 164, 388 + 34 + 1, 164 + 45 + 1])
+    np.testing.assert_allclose(first.bbox_visib, [401, 164, 401 + 20 + 1, 164 + 33 + 1])
     assert first.visib_fract == pytest.approx(0.19964507542147295)
     for inst in (i for f in frames for i in f.instances):
         # LM-O GT rotations are orthonormal only to ~2e-3 (as stored); proper rotations all the same.
@@ -181,12 +183,31 @@ def test_scene_round_trip(tmp_path):
     for frame, expected in zip(loaded, frames):
         assert frame.depth_scale == 0.1
         _assert_same_frame(frame, expected, depth_scale=0.1)
-    # On disk it is BOP: xywh boxes and millimetres.
+    # On disk it is BOP: xywh boxes (w = x2 - x1 - 1, see test_scene_boxes_are_bop_xywh) and millimetres.
     info = json.loads((tmp_path / "train/000007/scene_gt_info.json").read_text())
     x, y = frames[1][4][1].bbox_obj[:2]
-    assert info["5"][1]["bbox_obj"] == [x, y, 7, 5.5]
+    assert info["5"][1]["bbox_obj"] == [x, y, 6, 4.5]
     gt = json.loads((tmp_path / "train/000007/scene_gt.json").read_text())
     np.testing.assert_allclose(gt["5"][1]["cam_t_m2c"], frames[1][4][1].t * 1000)
+
+
+def test_scene_boxes_are_bop_xywh(tmp_path):
+    """A mask's box as ssd6d.data.synth measures it (pixel edges, x2 = last column + 1) goes to the file as the
+    BOP toolkit writes it (calc_2d_bbox: w = last column - first) and comes back identical; so does the
+    no-visible-pixel marker."""
+    mask = np.zeros((24, 32), bool)
+    mask[5:9, 3:11] = True  # rows 5..8, columns 3..10
+    mask[12, 7] = True  # one more pixel: rows 5..12
+    box = _box_of_mask(mask)
+    np.testing.assert_array_equal(box, [3, 5, 11, 13])
+    instances = [GtInstance(1, np.eye(3), np.array([0.0, 0.0, 1.0]), box, np.array([-1.0, -1, -1, -1]), 0.0)]
+    write_scene(tmp_path, 0, [(0, np.zeros((24, 32, 3), np.uint8), None, np.eye(3), instances)])
+    info = json.loads((tmp_path / "train/000000/scene_gt_info.json").read_text())["0"][0]
+    assert info["bbox_obj"] == [3, 5, 10 - 3, 12 - 5]  # x, y, last column - first, last row - first
+    assert info["bbox_visib"] == [-1, -1, -1, -1]
+    (got,) = load_scene(tmp_path, 0, split="train")[0].instances
+    np.testing.assert_array_equal(got.bbox_obj, box)
+    np.testing.assert_array_equal(got.bbox_visib, [-1, -1, -1, -1])
 
 
 def test_scene_without_depth_and_jpg(tmp_path):

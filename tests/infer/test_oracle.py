@@ -291,16 +291,9 @@ def test_symmetric_eggbox_uses_only_its_canonical_views(decoders, lmo_models):
     assert (plain > 90).any()
 
 
-# BOP's boxes count pixel indices (w = last - first column), ours are pixel edges (x2 = last column + 1, as
-# ssd6d.data.synth's boxes and the network's targets): BOP's bbox_obj is 1 px narrower and lower than the
-# projected mesh (test_bop_boxes_are_one_pixel_short_of_the_projected_mesh), which alone biases the
-# box-to-depth step by ~1 % (~+17 mm on LM-O) and halves the ADD < 0.1 d rate of every setting.
-BOP_BOX_TO_PIXEL_EDGES = (0.0, 0.0, 1.0, 1.0)
-
-
 def lmo_instances(lmo_dir, models):
-    """The 20 real LM-O frames' ground truth with BOP's bbox_obj boxes turned into pixel-edge boxes (x2, y2
-    + 1 px, as a network trained on this project's boxes predicts them); their K (all frames share it)."""
+    """The 20 real LM-O frames' ground truth with BOP's bbox_obj boxes as ssd6d.data.bop reads them (pixel
+    edges, as a network trained on this project's boxes predicts them); their K (all frames share it)."""
     frames = load_scene(lmo_dir, 2)
     Ks = np.stack([f.K for f in frames])
     assert np.allclose(Ks, Ks[0])
@@ -314,16 +307,18 @@ def lmo_instances(lmo_dir, models):
                 torch.tensor([i.obj_id for i in inst]),
                 torch.from_numpy(u @ vt),
                 torch.from_numpy(np.stack([i.t for i in inst])),
-                torch.from_numpy(np.stack([i.bbox_obj for i in inst]) + BOP_BOX_TO_PIXEL_EDGES),
+                torch.from_numpy(np.stack([i.bbox_obj for i in inst])),
             )
         )
     return torch.from_numpy(Ks[0]), images
 
 
-def test_bop_boxes_are_one_pixel_short_of_the_projected_mesh(lmo_dir):
-    """The reason for BOP_BOX_TO_PIXEL_EDGES, against the full meshes' projection (trimesh vertices, K): on
-    LM-O's instances inside the image, bbox_obj's x1, y1 agree and its x2, y2 are 1 px short on average.
-    If ssd6d.data.bop ever reads BOP boxes as pixel edges itself, this fails: drop the correction then."""
+def test_bop_boxes_as_read_agree_with_the_projected_mesh(lmo_dir):
+    """BOP's boxes count pixel indices (w = last - first column), ours are pixel edges (x2 = last column + 1,
+    as ssd6d.data.synth's boxes and the network's targets); ssd6d.data.bop converts at the file. Against the
+    full meshes' projection (trimesh vertices, K), on LM-O's instances inside the image, every side of
+    bbox_obj as read agrees on average. Read as x + w (1 px short at x2, y2), the box-to-depth step was
+    biased by ~1 % (~+17 mm on LM-O), which halved the ADD < 0.1 d rate of every oracle setting."""
     models = load_models(lmo_dir)
     offsets = []
     for frame in load_scene(lmo_dir, 2):
@@ -335,7 +330,7 @@ def test_bop_boxes_are_one_pixel_short_of_the_projected_mesh(lmo_dir):
                 offsets.append(inst.bbox_obj - box)
     mean = np.mean(offsets, axis=0)
     assert len(offsets) > 100
-    np.testing.assert_allclose(mean, -np.array(BOP_BOX_TO_PIXEL_EDGES), atol=0.1)
+    np.testing.assert_allclose(mean, np.zeros(4), atol=0.1)
 
 
 @pytest.mark.parametrize(
@@ -348,12 +343,12 @@ def test_bop_boxes_are_one_pixel_short_of_the_projected_mesh(lmo_dir):
     ],
 )
 def test_oracle_on_real_lmo_ground_truth(decoders, lmo_models, lmo_dir, level, off_axis):
-    """Real poses and BOP's boxes (as pixel edges): every instance is found; with in-range labels the best
+    """Real poses and BOP's boxes (read as pixel edges): every instance is found; with in-range labels the best
     pose is within the sampling bound; most best poses already pass ADD(-S) < 10 % of the diameter.
 
     Measured ADD < 0.1 d at level 3: 0.720 with ray-relative labels (off_axis=True, the default), 0.764 with
     on-axis ones; the gap is mostly LM-O's 8/157 ray-relative in-plane angles beyond the +-45 deg bins (2/157
-    on-axis). With BOP's boxes as read (1 px short) it was 0.389 and 0.465."""
+    on-axis). With BOP's boxes read as x + w (1 px short at x2, y2) it was 0.389 and 0.465."""
     K, images = lmo_instances(lmo_dir, lmo_models)
     result = run_oracle(decoders(level, off_axis), lmo_models, K, images, relative_to_ray=off_axis)
     summary(f"LM-O level {level} off_axis={off_axis}", result)

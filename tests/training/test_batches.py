@@ -2,11 +2,11 @@
 
 import pytest
 import torch
-from training.toy_bop import RandomDetectionDataset
 
 from ssd6d.data.targets import assign_targets
 from ssd6d.model.priors import default_boxes
 from ssd6d.training.batches import CollateWithTargets, endless_batches, training_loader
+from training.toy_bop import RandomDetectionDataset
 
 PRIORS = default_boxes([4, 2, 1], 32, [0.2, 0.5, 0.8, 0.95], [[1.0], [1.0, 2.0], [1.0]])
 

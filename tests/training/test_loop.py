@@ -6,13 +6,13 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from torch import nn
-from training.toy_bop import RandomDetectionDataset
 
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.checkpoint import build_ssd6d, read_checkpoint
 from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader, validation_loader
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import NonFiniteLossError, Trainer, TrainSettings
+from training.toy_bop import RandomDetectionDataset
 
 S = 64
 MODEL_CONFIG = dict(backbone="mobilenetv3_small_100", num_classes=2, num_views=4, num_inplanes=3, image_size=S,
