@@ -76,6 +76,29 @@ def boxes_of_masks(masks: Tensor) -> Tensor:
     return torch.stack([x1, y1, x2, y2], -1).float()
 
 
+def bank_pyramid(bank: ViewBank, min_size: int = 16) -> list[tuple[Tensor, Tensor]]:
+    """The bank's crops and 2x box-filtered reductions down to ``min_size`` pixels: [(rgb uint8 (O, V, L, D,
+    3, c_k, c_k), alpha float16 (O, V, D, c_k, c_k) coverage)], level 0 the bank itself. The RGB of the
+    bank is rendered over black, i.e. premultiplied by the coverage, so both average alike."""
+    rgb, alpha = bank.rgb, bank.alpha.to(torch.float16)
+    levels = [(rgb, alpha)]
+    while rgb.shape[-1] // 2 >= min_size:
+        c = rgb.shape[-1] // 2 * 2  # an odd side loses its last row and column
+        rgb = torch.nn.functional.avg_pool2d(rgb[..., :c, :c].flatten(0, -4).float(), 2).round()
+        rgb = rgb.to(torch.uint8).reshape(*bank.rgb.shape[:-2], c // 2, c // 2)
+        alpha = torch.nn.functional.avg_pool2d(alpha[..., :c, :c].flatten(0, -3)[:, None].float(), 2)
+        alpha = alpha.to(torch.float16).reshape(*bank.alpha.shape[:-2], c // 2, c // 2)
+        levels.append((rgb, alpha))
+    return levels
+
+
+def level_to_crop_pixels(level: int) -> Tensor:
+    """(3, 3) float64 map from pixels of pyramid ``level`` to the bank crop's pixels (centres at integers:
+    a level-k pixel x covers crop pixels 2^k x .. 2^k x + 2^k - 1)."""
+    f = 2.0**level
+    return torch.tensor([[f, 0.0, (f - 1) / 2], [0.0, f, (f - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
 def homography_area_scale(H: Tensor, points: Tensor) -> Tensor:
     """|det| of the Jacobian of the homographies H (N, 3, 3) at source pixels ``points`` (N, 2): the factor
     by which a small area there grows. For x' = (H p)_xy / (H p)_z it is det(H) / (h_3 . p)^3."""
@@ -105,7 +128,7 @@ class SceneComposer:
                              f"{backgrounds.dtype}")
         self.device = torch.device(device)
         self.bank, self.labeler, self.config = bank, labeler, config
-        self.rgb, self.alpha = bank.rgb.to(self.device), bank.alpha.to(self.device)
+        self.levels = [(rgb.to(self.device), alpha.to(self.device)) for rgb, alpha in bank_pyramid(bank)]
         self.K = torch.as_tensor(K, dtype=torch.float64).reshape(3, 3)
         self.K_crop_inv = torch.linalg.inv(bank.K)  # (O, D, 3, 3)
         self.view_rotations = bank.rotations()  # (V, 3, 3)
@@ -147,13 +170,24 @@ class SceneComposer:
         return dict(obj=obj, view=view, light=light, dist_idx=dist_idx, distance=distance, R=R, t=t, H=H)
 
     def warp(self, pose: dict[str, Tensor], index: Tensor) -> Tensor:
-        """The instances ``index`` of ``pose`` warped into the S x S image: (N, 4, S, S) RGB and alpha in
-        [0, 1], on the device."""
-        obj, view, light, dist_idx = (pose[k][index].to(self.device) for k in ("obj", "view", "light", "dist_idx"))
-        src = torch.cat([self.rgb[obj, view, light, dist_idx], self.alpha[obj, view, dist_idx][:, None] * 255], 1)
+        """The instances ``index`` of ``pose`` warped into the S x S image: (N, 4, S, S) premultiplied RGB and
+        alpha in [0, 1], on the device. Each instance samples the pyramid level (``bank_pyramid``) nearest
+        its scale, so a crop shrunk several times is not aliased."""
+        H = pose["H"][index]
+        crop_centre = self.bank.K[:, :, :2, 2][pose["obj"][index], pose["dist_idx"][index]]
+        magnification = homography_area_scale(H, crop_centre).sqrt()
+        level = (-magnification.log2()).round().clamp(0, len(self.levels) - 1).long()
         S = self.config.image_size
-        return warp_perspective(src.float() / 255, pose["H"][index].float().to(self.device), (S, S),
-                                align_corners=True)
+        out = torch.zeros(len(index), 4, S, S, device=self.device)
+        for k in level.unique().tolist():
+            rows = (level == k).nonzero()[:, 0]
+            rgb, alpha = self.levels[k]
+            obj, view, light, dist_idx = (pose[key][index[rows]].to(self.device)
+                                          for key in ("obj", "view", "light", "dist_idx"))
+            src = torch.cat([rgb[obj, view, light, dist_idx].float() / 255, alpha[obj, view, dist_idx][:, None].float()], 1)
+            out[rows.to(self.device)] = warp_perspective(src, (H[rows] @ level_to_crop_pixels(k)).float().to(self.device),
+                                                         (S, S), align_corners=True)
+        return out
 
     def backgrounds_batch(self, generator: torch.Generator, batch_size: int) -> Tensor:
         """(B, 3, S, S) float random square crops of random photos, resized to S."""
@@ -186,19 +220,22 @@ class SceneComposer:
         warped = self.warp(pose, flat)
         layers = warped.new_zeros(B, M, 4, S, S)
         layers[in_use.to(self.device)] = warped
-        rgb, alpha = layers[:, :, :3], layers[:, :, 3].clamp(0, 1)
+        rgb, alpha = layers[:, :, :3], layers[:, :, 3].clamp(0, 1)  # rgb premultiplied by alpha
 
         crop_centre = self.bank.K[:, :, :2, 2][pose["obj"][flat], pose["dist_idx"][flat]]
         full_area = torch.ones(B, M)  # silhouette pixels in and beyond the image
         full_area[in_use] = (self.area[pose["obj"][flat], pose["view"][flat], pose["dist_idx"][flat]]
                              * homography_area_scale(pose["H"][flat], crop_centre)).float()
-        weight, visible, pixels = _front_to_back(alpha)
+        transparency, weight, visible, pixels = _front_to_back(alpha)
         fraction = (pixels / full_area).clamp(max=1.0) * in_use
         keep = in_use & (fraction >= cfg.min_visib_fract) & (pixels >= cfg.min_visib_pixels)
         if (keep != in_use).any():  # take the hardly visible ones out; uncovering only adds visibility
-            weight, visible, pixels = _front_to_back(alpha * keep.to(alpha.device)[:, :, None, None])
+            kept = keep.to(alpha.device)[:, :, None, None]
+            alpha, rgb = alpha * kept, rgb * kept[:, :, None]
+            transparency, weight, visible, pixels = _front_to_back(alpha)
             fraction = (pixels / full_area).clamp(max=1.0) * keep
-        images = (weight[:, :, None] * rgb).sum(1) + (1 - weight.sum(1, keepdim=True)) * background
+        # premultiplied "over", front to back: each layer shows through the transparency of those in front
+        images = (transparency[:, :, None] * rgb).sum(1) + (1 - weight.sum(1, keepdim=True)) * background
         position = torch.full((B, M), -1, dtype=torch.long)
         position[in_use] = torch.arange(len(flat))
         instance = flat[position[keep]]  # the kept instances, image by image, nearest first
@@ -225,12 +262,12 @@ class SceneComposer:
         return targets
 
 
-def _front_to_back(alpha: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Alpha compositing of layers (B, M, S, S) ordered nearest first: each layer's weight in the picture
-    (alpha times the transparency of the layers in front), its visible mask (weight > 0.5) and its visible
-    pixel count (B, M) on the CPU."""
+def _front_to_back(alpha: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Alpha compositing of layers (B, M, S, S) ordered nearest first: the transparency of the layers in
+    front of each, each layer's weight in the picture (alpha times that), its visible mask (weight > 0.5)
+    and its visible pixel count (B, M) on the CPU."""
     B, _, S, _ = alpha.shape
     transparency = torch.cumprod(torch.cat([alpha.new_ones(B, 1, S, S), 1 - alpha[:, :-1]], 1), 1)
     weight = alpha * transparency
     visible = weight > 0.5
-    return weight, visible, visible.flatten(2).sum(-1).cpu().float()
+    return transparency, weight, visible, visible.flatten(2).sum(-1).cpu().float()
