@@ -12,5 +12,7 @@ compose:
   crop_size: 128           # pixels of each bank render (the object's bounding sphere fills it)
   num_lights: 4            # random lightings rendered per view
   cache_dir: ~/.cache/ssd6d  # banks are cached by a hash of the meshes and these settings; null = no cache
+  workers: 2               # spawn-started processes rendering the bank (0 = in this process)
+  instance_gain_jitter: 0.3  # each object's colours times a gain in [0.7, 1.3] (light varies per object)
   max_backgrounds: 256     # photos held on the device (a random choice of a larger folder)
   prefetch: true           # compose the next batch in a background thread during the training step

@@ -48,6 +48,9 @@ class CompositionConfig:
     min_visib_fract: float = 0.3
     min_visib_pixels: int = 50
     background_crop: tuple[float, float] = (0.3, 1.0)  # side of the background crop, fraction of the photo
+    # each instance's colours times a random gain in [1 - j, 1 + j] (and a tint of a third of that per
+    # channel): the light on an object varies independently of the background's
+    instance_gain_jitter: float = 0.3
 
     def __post_init__(self):
         if not 1 <= self.min_objects <= self.max_objects:
@@ -55,6 +58,8 @@ class CompositionConfig:
         lo, hi = self.distance_range
         if not 0 < lo <= hi:
             raise ValueError(f"distance_range must be 0 < near <= far metres, got {self.distance_range}")
+        if not 0 <= self.instance_gain_jitter < 1:
+            raise ValueError(f"instance_gain_jitter must be in [0, 1), got {self.instance_gain_jitter}")
         if self.image_size < 8:
             raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
 
@@ -218,6 +223,10 @@ class SceneComposer:
         order = pose["distance"].reshape(B, M).masked_fill(~in_use, math.inf).argsort(dim=1)
         flat = (order + torch.arange(B)[:, None] * M)[in_use]  # the slots in use, nearest first
         warped = self.warp(pose, flat)
+        j = cfg.instance_gain_jitter
+        gain = (1 + j * (2 * torch.rand(len(flat), 1, generator=generator) - 1)) \
+            * (1 + j / 3 * (2 * torch.rand(len(flat), 3, generator=generator) - 1))
+        warped[:, :3] *= gain[:, :, None, None].to(warped)
         layers = warped.new_zeros(B, M, 4, S, S)
         layers[in_use.to(self.device)] = warped
         rgb, alpha = layers[:, :, :3], layers[:, :, 3].clamp(0, 1)  # rgb premultiplied by alpha

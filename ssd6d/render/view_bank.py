@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import multiprocessing
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,14 +36,15 @@ from tqdm import tqdm
 from ssd6d.geometry.rotation import rotation_from_view_inplane
 from ssd6d.geometry.views import view_sphere
 
-_CACHE_FORMAT = 1
+_CACHE_FORMAT = 2
 CROP_MARGIN_PX = 1.5  # the bounding sphere's image stays this far inside the crop
 
 
 @dataclass(frozen=True)
 class ViewBankConfig:
     """What a bank holds: ``view_level`` / ``hemisphere`` (its sphere), ``distances`` (metres, along the
-    axis), ``crop_size`` pixels, ``num_lights`` random lightings (stream ``light_seed``)."""
+    axis), ``crop_size`` pixels, ``num_lights`` random lightings per object, view and distance (each drawn
+    from ``light_seed`` and those indices)."""
 
     view_level: int = 2
     hemisphere: bool = True
@@ -111,44 +113,94 @@ def bank_key(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig) -> str:
     return digest.hexdigest()[:32]
 
 
-def render_view_bank(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, progress: bool = True) -> ViewBank:
-    """Render the bank of ``meshes`` ({obj_id: mesh in metres}); see the module docstring."""
-    from ssd6d.render.renderer import Renderer, random_light
+_worker_state: dict = {}
 
-    obj_ids = tuple(sorted(meshes))
+
+def _init_worker(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig) -> None:
+    from ssd6d.render.renderer import Renderer
+
+    _worker_state.update(
+        renderer=Renderer(meshes, config.crop_size, config.crop_size), meshes=meshes, config=config,
+        rotations=rotation_from_view_inplane(*_views_and_zeros(config)).numpy(),
+    )
+
+
+def _views_and_zeros(config: ViewBankConfig) -> tuple[Tensor, Tensor]:
     views = view_sphere(config.view_level, config.hemisphere).double()
-    rotations = rotation_from_view_inplane(views, torch.zeros(len(views), dtype=torch.float64)).numpy()
-    rng = np.random.default_rng(config.light_seed)
-    lights = [random_light(rng) for _ in range(config.num_lights)]
-    c, O, V, L, D = config.crop_size, len(obj_ids), len(views), len(lights), len(config.distances)
+    return views, torch.zeros(len(views), dtype=torch.float64)
+
+
+def _render_job(job: tuple[int, int, int, int]) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray]:
+    """Views ``v0:v1`` of object ``obj_id`` at distance index ``d``: rgb (n, L, 3, c, c) uint8, alpha (n, c, c)."""
+    obj_id, d, v0, v1 = job
+    from ssd6d.render.renderer import random_light
+
+    renderer, config = _worker_state["renderer"], _worker_state["config"]
+    radius = float(np.linalg.norm(_worker_state["meshes"][obj_id].vertices, axis=1).max())
+    K_crop = crop_intrinsics(radius, config.distances[d], config.crop_size)
+    t = np.array([[0.0, 0.0, config.distances[d]]])
+    rgb, alpha = [], []
+    for v in range(v0, v1):
+        # lights of their own for every (object, view, distance): shading never ties a view to one light
+        lights = [random_light(np.random.default_rng([config.light_seed, obj_id, v, d, k]))
+                  for k in range(config.num_lights)]
+        R = _worker_state["rotations"][v]
+        shaded = [renderer.render([obj_id], R[None], t, K_crop, light=light) for light in lights]
+        rgb.append(np.stack([np.clip(r.rgb * 255 + 0.5, 0, 255).astype(np.uint8).transpose(2, 0, 1) for r in shaded]))
+        alpha.append(shaded[0].masks_visib[0])
+    return job, np.stack(rgb), np.stack(alpha)
+
+
+def render_view_bank(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, progress: bool = True,
+                     workers: int = 0) -> ViewBank:
+    """Render the bank of ``meshes`` ({obj_id: mesh in metres}); see the module docstring. ``workers > 0``
+    renders in that many spawn-started processes, each with its own GL context."""
+    obj_ids = tuple(sorted(meshes))
+    views = _views_and_zeros(config)[0]
+    c, O, V, L, D = config.crop_size, len(obj_ids), len(views), config.num_lights, len(config.distances)
+    chunk = 8
+    jobs = [(obj_id, d, v0, min(v0 + chunk, V)) for obj_id in obj_ids for d in range(D) for v0 in range(0, V, chunk)]
     rgb = torch.zeros(O, V, L, D, 3, c, c, dtype=torch.uint8)
     alpha = torch.zeros(O, V, D, c, c, dtype=torch.bool)
     K = torch.zeros(O, D, 3, 3, dtype=torch.float64)
+    for o, obj_id in enumerate(obj_ids):
+        radius = float(np.linalg.norm(meshes[obj_id].vertices, axis=1).max())
+        for d, distance in enumerate(config.distances):
+            K[o, d] = torch.from_numpy(crop_intrinsics(radius, distance, c))
     bar = tqdm(total=O * V * D * L, desc="view bank", unit="render", disable=not progress)
-    with Renderer(meshes, c, c) as renderer:
-        for o, obj_id in enumerate(obj_ids):
-            radius = float(np.linalg.norm(meshes[obj_id].vertices, axis=1).max())
-            for d, distance in enumerate(config.distances):
-                K_crop = crop_intrinsics(radius, distance, c)
-                K[o, d] = torch.from_numpy(K_crop)
-                t = np.array([[0.0, 0.0, distance]])
-                for v in range(V):
-                    for l_index, light in enumerate(lights):
-                        result = renderer.render([obj_id], rotations[v : v + 1], t, K_crop, light=light)
-                        rgb[o, v, l_index, d] = torch.from_numpy(
-                            np.clip(result.rgb * 255 + 0.5, 0, 255).astype(np.uint8)).permute(2, 0, 1)
-                        bar.update()
-                    alpha[o, v, d] = torch.from_numpy(result.masks_visib[0])
-    bar.close()
+
+    def store(result) -> None:
+        (obj_id, d, v0, v1), job_rgb, job_alpha = result
+        o = obj_ids.index(obj_id)
+        rgb[o, v0:v1, :, d] = torch.from_numpy(job_rgb)
+        alpha[o, v0:v1, d] = torch.from_numpy(job_alpha)
+        bar.update((v1 - v0) * L)
+
+    try:
+        if workers > 0:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker, initargs=(meshes, config)) as pool:
+                for result in pool.imap_unordered(_render_job, jobs):
+                    store(result)
+        else:
+            _init_worker(meshes, config)
+            try:
+                for job in jobs:
+                    store(_render_job(job))
+            finally:
+                _worker_state.pop("renderer").close()
+    finally:
+        bar.close()
     return ViewBank(obj_ids, views, torch.tensor(config.distances, dtype=torch.float64), rgb, alpha, K)
 
 
 def load_or_render_view_bank(
     meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, cache_dir: str | Path | None = "~/.cache/ssd6d",
-    progress: bool = True,
+    progress: bool = True, workers: int = 0,
 ) -> ViewBank:
     """The bank of ``meshes`` under ``config``, read from ``cache_dir`` when cached there, else rendered
-    (and written there atomically). ``cache_dir=None`` always renders."""
+    (``workers`` processes, see ``render_view_bank``) and written there atomically. ``cache_dir=None``
+    always renders."""
     path = None
     if cache_dir is not None:
         path = Path(cache_dir).expanduser() / f"view_bank_{bank_key(meshes, config)}.pt"
@@ -156,7 +208,7 @@ def load_or_render_view_bank(
             payload = torch.load(path, weights_only=True)
             return ViewBank(tuple(payload["obj_ids"]), payload["views"], payload["distances"], payload["rgb"],
                             payload["alpha"], payload["K"])
-    bank = render_view_bank(meshes, config, progress)
+    bank = render_view_bank(meshes, config, progress, workers)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")

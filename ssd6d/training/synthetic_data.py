@@ -80,7 +80,8 @@ class SyntheticTrainingData:
         scene: further ``SceneConfig`` fields (min_objects, max_objects, distance_range, ...).
         compose: None, or the composed-batch settings: ``bank_view_level`` (None = ``view_level``),
             ``bank_distances`` (None = the geometric mean of ``distance_range``), ``crop_size``,
-            ``num_lights``, ``cache_dir`` (None = no cache), ``max_backgrounds``, ``prefetch``.
+            ``num_lights``, ``cache_dir`` (None = no cache), ``workers`` (bank render processes),
+            ``instance_gain_jitter``, ``max_backgrounds``, ``prefetch``.
     """
 
     def __init__(
@@ -148,7 +149,8 @@ class SyntheticTrainingData:
     def view_bank(self) -> ViewBank:
         if self._bank is None:
             self._bank = load_or_render_view_bank({i: m.mesh for i, m in self.models.items()}, self.bank_config(),
-                                                  self.compose.get("cache_dir", "~/.cache/ssd6d"))
+                                                  self.compose.get("cache_dir", "~/.cache/ssd6d"),
+                                                  workers=self.compose.get("workers", 0))
         return self._bank
 
     def composer(self, device: torch.device | str = "cpu") -> SceneComposer:
@@ -161,6 +163,7 @@ class SyntheticTrainingData:
             distance_range=scene.distance_range, border_margin=scene.border_margin,
             inplane_min_deg=scene.inplane_min_deg, inplane_max_deg=scene.inplane_max_deg,
             min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels,
+            instance_gain_jitter=self.compose.get("instance_gain_jitter", 0.3),
         )
         backgrounds = background_tensor(BackgroundPool(self.background_dir), min(2 * S, 512),
                                         self.compose.get("max_backgrounds", 256), self.seed)

@@ -74,3 +74,9 @@ def test_bad_configurations_are_refused():
         ViewBankConfig(distances=())
     with pytest.raises(ValueError, match="crop_size"):
         ViewBankConfig(crop_size=4)
+
+
+def test_worker_processes_render_the_same_bank(meshes, bank):
+    parallel = view_bank.render_view_bank(meshes, CONFIG, progress=False, workers=2)
+    assert torch.equal(parallel.alpha, bank.alpha)
+    assert (parallel.rgb.int() - bank.rgb.int()).abs().max() <= 1
