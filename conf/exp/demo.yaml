@@ -1,8 +1,12 @@
 # @package _global_
 # A CPU-sized run: python -m ssd6d.train +exp=demo   (the three LM-O models shipped in ssd6d/assets)
-# Small backbone at 128 px, coarse views (level 1 hemisphere: 25 views), in-plane -30..30 every 15 (5 bins).
+# ImageNet EfficientNet-Lite0 (frozen; trained: its extra layers and two-layer heads) at 128 px, coarse
+# views (level 1 hemisphere: 25 views), in-plane -30..30 every 15 (5 bins), batches composed from a level-2
+# view bank (89 views, so views between the label views are seen too). docs/view_accuracy.md: what each
+# of these choices did to the validation view accuracy at the same budget.
 defaults:
-  - override /model: small
+  - override /model: lite0
+  - override /optim: adam_cosine
 
 data:
   root: ${ssd6d_demo_root:}
@@ -15,15 +19,20 @@ data:
   inplane_max_deg: 30.0
   inplane_step_deg: 15.0
   scene:
-    max_objects: 2
+    max_objects: 4       # more instances per picture: more positives per step for the same compute
     distance_range: [0.3, 0.6]
     min_visib_pixels: 20
+  compose:
+    bank_view_level: 2
+    num_lights: 2
 
 model:
   image_size: 128
+  trainable_stages: 0    # frozen: three times the steps of fine-tuning its last four stages, as accurate per step
+  head_channels: 128
 
-# Sized for two CPU cores: one intra-op thread beside one loader worker. With two threads each step waits
-# on a thread sharing its core with the worker (steps 5-20x slower were seen here).
+# Sized for two CPU cores: one intra-op thread for the step, the other core composes the next batch (and a
+# loader worker renders the validation scenes once). With two threads each step waits on a busy core.
 torch_threads: 1
 
 optim:
@@ -31,7 +40,7 @@ optim:
     lr: 1.0e-3
 
 train:
-  steps: 2500
+  steps: 2000            # the cosine schedule's length; about what 12 minutes allow on two quiet cores
   batch_size: 8
   num_workers: 1        # renders the validation scenes (training batches are composed in this process)
   log_every: 10

@@ -176,12 +176,13 @@ class SceneComposer:
 
     def warp(self, pose: dict[str, Tensor], index: Tensor) -> Tensor:
         """The instances ``index`` of ``pose`` warped into the S x S image: (N, 4, S, S) premultiplied RGB and
-        alpha in [0, 1], on the device. Each instance samples the pyramid level (``bank_pyramid``) nearest
-        its scale, so a crop shrunk several times is not aliased."""
+        alpha in [0, 1], on the device. Each instance samples the finest pyramid level (``bank_pyramid``) it
+        shrinks by at most 2x, so a crop shrunk several times is not aliased."""
         H = pose["H"][index]
         crop_centre = self.bank.K[:, :, :2, 2][pose["obj"][index], pose["dist_idx"][index]]
         magnification = homography_area_scale(H, crop_centre).sqrt()
-        level = (-magnification.log2()).round().clamp(0, len(self.levels) - 1).long()
+        # the finest level shrunk at most 2x: as sharp as a render at the image's own resolution
+        level = (-magnification.log2()).floor().clamp(0, len(self.levels) - 1).long()
         S = self.config.image_size
         out = torch.zeros(len(index), 4, S, S, device=self.device)
         for k in level.unique().tolist():
