@@ -1,6 +1,7 @@
 """Composed training batches: images/s of ``ComposedBatches`` (composition + target assignment) against the
-images/s a training step consumes, at the demo size (128 px, its three models, level-1 views) and at
-300 x 300, on one intra-op thread (the training process's setting on two cores).
+images/s a training step consumes (the demo's network: frozen EfficientNet-Lite0, two-layer heads), at
+the demo size (128 px, its three models, level-1 views) and at 300 x 300, on one intra-op thread (the
+demo's setting on two cores); the whole loop also with two.
 
 The view bank is rendered once first (its time is printed, then it is cached in a temporary folder and
 excluded from the rates). "with prefetch" is the whole loop as training runs it: the next batch composed in
@@ -25,8 +26,8 @@ from ssd6d.training.loop import Trainer, TrainSettings
 from ssd6d.training.synthetic_data import SyntheticTrainingData
 
 SETTINGS = {  # name: (image size, batch size, backbone)
-    "demo, 128 px": (128, 8, "mobilenetv3_small_100"),
-    "300 x 300": (300, 8, "mobilenetv3_small_100"),
+    "demo, 128 px": (128, 8, "efficientnet_lite0"),
+    "300 x 300": (300, 8, "efficientnet_lite0"),
 }
 
 
@@ -36,7 +37,7 @@ def data_for(image_size: int, cache_dir: str) -> SyntheticTrainingData:
         LMO_DEMO_ROOT, image_size, obj_ids=[1, 9, 11], val_images=1, width=160, height=120, view_level=1,
         inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0,
         scene=OmegaConf.to_container(demo.scene),
-        compose=dict(cache_dir=cache_dir, crop_size=128, num_lights=4, prefetch=False),
+        compose=dict(cache_dir=cache_dir, crop_size=128, num_lights=2, workers=2, prefetch=False),
     )
 
 
@@ -46,7 +47,8 @@ def measure(name: str, image_size: int, batch_size: int, backbone: str, steps: i
     data.prepare()
     bank_s = time.perf_counter() - started
     labeler = data.labeler
-    model = build_ssd6d(backbone, labeler.num_classes, labeler.num_views, labeler.num_inplanes, image_size)
+    model = build_ssd6d(backbone, labeler.num_classes, labeler.num_views, labeler.num_inplanes, image_size,
+                        pretrained=True, freeze_backbone=True, head_channels=128)  # the demo's network
     priors = model.priors(image_size)
     collate = CollateWithTargets(priors)
     batches = data.train_batches(collate, batch_size)
@@ -76,8 +78,18 @@ def measure(name: str, image_size: int, batch_size: int, backbone: str, steps: i
             trainer.train_step(next(stream))
         loop_s = (time.perf_counter() - started) / steps
         stream.close()
+        torch.set_num_threads(2)
+        stream = batches(first_step=0)
+        trainer.train_step(next(stream))
+        started = time.perf_counter()
+        for _ in range(steps):
+            trainer.train_step(next(stream))
+        loop2_s = (time.perf_counter() - started) / steps
+        stream.close()
+        torch.set_num_threads(1)
     return dict(name=name, bank_s=bank_s, compose=batch_size / compose_s, consume=batch_size / step_s,
-                loop=batch_size / loop_s, step_ms=1000 * step_s, compose_ms=1000 * compose_s)
+                loop=batch_size / loop_s, loop2=batch_size / loop2_s, step_ms=1000 * step_s,
+                compose_ms=1000 * compose_s)
 
 
 def main(steps: int = 20) -> None:
@@ -88,12 +100,13 @@ def main(steps: int = 20) -> None:
             rows.append(measure(name, size, batch, backbone, steps, cache_dir))
     print(f"\n### Composed batches vs training steps (batch 8, one intra-op thread, {steps} steps)\n")
     print("| setting | compose ms/batch | composed img/s | step ms | consumed img/s | ratio | "
-          "training loop img/s (prefetch) |")
-    print("|---|---|---|---|---|---|---|")
+          "training loop img/s (prefetch, 1 thread) | (prefetch, 2 threads) |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['name']} | {r['compose_ms']:.0f} | {r['compose']:.1f} | {r['step_ms']:.0f} | {r['consume']:.1f} | "
-              f"{r['compose'] / r['consume']:.1f}x | {r['loop']:.1f} |")
-    print(f"\nview bank (3 objects x 25 views x 4 lights, 128 px crops): rendered in {rows[0]['bank_s']:.0f} s")
+              f"{r['compose'] / r['consume']:.1f}x | {r['loop']:.1f} | {r['loop2']:.1f} |")
+    print(f"\nview bank (3 objects x 25 views x 2 lights, 128 px crops, 2 processes): rendered in "
+          f"{rows[0]['bank_s']:.0f} s")
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ optim:
     lr: 1.0e-3
 
 train:
-  steps: 2000            # the cosine schedule's length; about what 12 minutes allow on two quiet cores
+  steps: 1400            # the cosine schedule's length: what 12 minutes allow on two quiet cores (2.1 steps/s)
   batch_size: 8
   num_workers: 1        # renders the validation scenes (training batches are composed in this process)
   log_every: 10
