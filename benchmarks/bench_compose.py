@@ -37,8 +37,19 @@ def data_for(image_size: int, cache_dir: str) -> SyntheticTrainingData:
         LMO_DEMO_ROOT, image_size, obj_ids=[1, 9, 11], val_images=1, width=160, height=120, view_level=1,
         inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0,
         scene=OmegaConf.to_container(demo.scene),
-        compose=dict(cache_dir=cache_dir, crop_size=128, num_lights=2, workers=2, prefetch=False),
+        compose={"cache_dir": cache_dir, "crop_size": 128, "num_lights": 2, "workers": 2, "prefetch": False},
     )
+
+
+def seconds_per_step(trainer: Trainer, batches: ComposedBatches, steps: int) -> float:
+    """Seconds per training step on the prefetched stream of ``batches`` (after one warm-up step)."""
+    stream = batches(first_step=0)
+    trainer.train_step(next(stream))
+    started = time.perf_counter()
+    for _ in range(steps):
+        trainer.train_step(next(stream))
+    stream.close()
+    return (time.perf_counter() - started) / steps
 
 
 def measure(name: str, image_size: int, batch_size: int, backbone: str, steps: int, cache_dir: str) -> dict:
@@ -71,25 +82,13 @@ def measure(name: str, image_size: int, batch_size: int, backbone: str, steps: i
             trainer.train_step(fixed)
         step_s = (time.perf_counter() - started) / steps
         batches.prefetch = True
-        stream = batches(first_step=0)
-        trainer.train_step(next(stream))
-        started = time.perf_counter()
-        for _ in range(steps):
-            trainer.train_step(next(stream))
-        loop_s = (time.perf_counter() - started) / steps
-        stream.close()
+        loop_s = seconds_per_step(trainer, batches, steps)
         torch.set_num_threads(2)
-        stream = batches(first_step=0)
-        trainer.train_step(next(stream))
-        started = time.perf_counter()
-        for _ in range(steps):
-            trainer.train_step(next(stream))
-        loop2_s = (time.perf_counter() - started) / steps
-        stream.close()
+        loop2_s = seconds_per_step(trainer, batches, steps)
         torch.set_num_threads(1)
-    return dict(name=name, bank_s=bank_s, compose=batch_size / compose_s, consume=batch_size / step_s,
-                loop=batch_size / loop_s, loop2=batch_size / loop2_s, step_ms=1000 * step_s,
-                compose_ms=1000 * compose_s)
+    return {"name": name, "bank_s": bank_s, "compose": batch_size / compose_s, "consume": batch_size / step_s,
+                "loop": batch_size / loop_s, "loop2": batch_size / loop2_s, "step_ms": 1000 * step_s,
+                "compose_ms": 1000 * compose_s}
 
 
 def main(steps: int = 20) -> None:

@@ -5,6 +5,7 @@ from ssd6d.demo import DEMO_NAMES, demo_config, run_demo
 
 TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val_every=4", "train.log_every=2",
         "train.checkpoint_every=2", "train.progress=false", "data.val_images=2", "data.compose.crop_size=48",
+        "data.compose.bank_view_level=0", "data.compose.workers=0",
         "data.compose.num_lights=1", "data.compose.cache_dir=null", "demo.test_images=2",
         "demo.infer.score_threshold=0.0", "demo.infer.top_k=2"]
 

@@ -30,6 +30,7 @@ from kornia.geometry.transform import crop_and_resize, warp_perspective
 from torch import Tensor
 
 from ssd6d.data.dataset import PoseLabeler
+from ssd6d.data.synth import check_counts_and_distances
 from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
 from ssd6d.render.view_bank import ViewBank
 
@@ -53,11 +54,7 @@ class CompositionConfig:
     instance_gain_jitter: float = 0.3
 
     def __post_init__(self):
-        if not 1 <= self.min_objects <= self.max_objects:
-            raise ValueError(f"need 1 <= min_objects <= max_objects, got {self.min_objects}, {self.max_objects}")
-        lo, hi = self.distance_range
-        if not 0 < lo <= hi:
-            raise ValueError(f"distance_range must be 0 < near <= far metres, got {self.distance_range}")
+        check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
         if not 0 <= self.instance_gain_jitter < 1:
             raise ValueError(f"instance_gain_jitter must be in [0, 1), got {self.instance_gain_jitter}")
         if self.image_size < 8:
@@ -172,7 +169,7 @@ class SceneComposer:
         R = turn @ self.view_rotations[view]
         shrink = torch.diag_embed(torch.stack([scale, scale, torch.ones_like(scale)], -1))
         H = self.K @ turn @ shrink @ self.K_crop_inv[obj, dist_idx]
-        return dict(obj=obj, view=view, light=light, dist_idx=dist_idx, distance=distance, R=R, t=t, H=H)
+        return {"obj": obj, "view": view, "light": light, "dist_idx": dist_idx, "distance": distance, "R": R, "t": t, "H": H}
 
     def warp(self, pose: dict[str, Tensor], index: Tensor) -> Tensor:
         """The instances ``index`` of ``pose`` warped into the S x S image: (N, 4, S, S) premultiplied RGB and

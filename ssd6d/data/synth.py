@@ -41,6 +41,15 @@ def scaled_kinect_K(width: int, height: int) -> np.ndarray:
     return KINECT_K * np.array([[width / KINECT_WIDTH], [height / KINECT_HEIGHT], [1.0]])
 
 
+def check_counts_and_distances(min_objects: int, max_objects: int, distance_range: tuple[float, float]) -> None:
+    """Raise ValueError unless 1 <= min_objects <= max_objects and 0 < near <= far (metres)."""
+    if not 1 <= min_objects <= max_objects:
+        raise ValueError(f"need 1 <= min_objects <= max_objects, got {min_objects}, {max_objects}")
+    lo, hi = distance_range
+    if not 0 < lo <= hi:
+        raise ValueError(f"distance_range must be 0 < near <= far metres, got {distance_range}")
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """What a synthetic scene looks like. Angles in degrees, distances in metres."""
@@ -62,11 +71,7 @@ class SceneConfig:
     border_margin: float = 0.05
 
     def __post_init__(self):
-        if not 1 <= self.min_objects <= self.max_objects:
-            raise ValueError(f"need 1 <= min_objects <= max_objects, got {self.min_objects}, {self.max_objects}")
-        lo, hi = self.distance_range
-        if not 0 < lo <= hi:
-            raise ValueError(f"distance_range must be 0 < near <= far metres, got {self.distance_range}")
+        check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
 
 
 @dataclass(frozen=True)

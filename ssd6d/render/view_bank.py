@@ -212,7 +212,7 @@ def load_or_render_view_bank(
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        torch.save(dict(obj_ids=list(bank.obj_ids), views=bank.views, distances=bank.distances, rgb=bank.rgb,
-                        alpha=bank.alpha, K=bank.K), tmp)
+        torch.save({"obj_ids": list(bank.obj_ids), "views": bank.views, "distances": bank.distances, "rgb": bank.rgb,
+                        "alpha": bank.alpha, "K": bank.K}, tmp)
         os.replace(tmp, path)
     return bank

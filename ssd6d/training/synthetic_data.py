@@ -124,11 +124,11 @@ class SyntheticTrainingData:
         self._bank: ViewBank | None = None
         self.labeler = PoseLabeler(models, view_level, hemisphere, inplane_min_deg, inplane_max_deg, inplane_step_deg)
         self.generator = SceneGenerator(models, config, BackgroundPool(background_dir))
-        self.meta = dict(
-            obj_ids=self.obj_ids, view_level=view_level, hemisphere=hemisphere, inplane_min_deg=inplane_min_deg,
-            inplane_max_deg=inplane_max_deg, inplane_step_deg=inplane_step_deg, image_size=image_size,
-            K=self.generator.K.tolist(), width=width, height=height, dataset_root=str(self.root),
-        )
+        self.meta = {
+            "obj_ids": self.obj_ids, "view_level": view_level, "hemisphere": hemisphere, "inplane_min_deg": inplane_min_deg,
+            "inplane_max_deg": inplane_max_deg, "inplane_step_deg": inplane_step_deg, "image_size": image_size,
+            "K": self.generator.K.tolist(), "width": width, "height": height, "dataset_root": str(self.root),
+        }
 
     def prepare(self) -> None:
         """Render (and cache) the view bank, or write the missing images of the pre-generated folder

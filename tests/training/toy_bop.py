@@ -34,7 +34,7 @@ TINY_OVERRIDES = [
     "model.image_size=64", "augment=none", "train.batch_size=2", "train.num_workers=0", "train.steps=4",
     "train.log_every=1", "train.val_every=2", "train.checkpoint_every=2", "train.progress=false",
     "data.compose.bank_view_level=0", "data.compose.crop_size=32", "data.compose.num_lights=1",
-    "data.compose.cache_dir=null",
+    "data.compose.cache_dir=null", "data.compose.workers=0",
 ]
 
 
