@@ -69,7 +69,8 @@ def test_every_experiment_composes_and_instantiates(exp, toy_root):
         assert cfg.optim.optimizer._target_ == "torch.optim.Adam" and cfg.optim.optimizer.lr == 3e-4
         assert model.num_default_boxes(299) == 29870
     if exp == "demo":
-        assert cfg.model.backbone == "mobilenetv3_small_100" and cfg.model.image_size <= 160
+        assert cfg.model.backbone == "efficientnet_lite0" and cfg.model.image_size <= 160
+        assert cfg.data.compose is not None and cfg.model.head_channels > 0
         assert labeler.num_views < 100 and cfg.train.max_minutes is not None
 
 

@@ -313,6 +313,8 @@ def write_synthetic_dataset(
         "K": generator.K.tolist(),
     }
     _check_manifest(root, json.loads(json.dumps(manifest)))
+    for stale in root.rglob(".*.tmp*"):  # a temporary file of a run killed mid-write (never a finished file)
+        stale.unlink()
     if not (root / "models" / "models_info.json").is_file():
         write_models(root, generator.models)
 
