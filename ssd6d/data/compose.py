@@ -159,8 +159,8 @@ class SceneComposer:
     def place(self, obj: Tensor, view: Tensor, light: Tensor, inplane: Tensor, t: Tensor) -> dict[str, Tensor]:
         """Instances (CPU) of bank objects ``obj`` (n,) at bank views ``view`` (n,) under lightings ``light``
         (n,), turned by ``inplane`` (n,) radians and placed at ``t`` (n, 3) metres: adds the nearest bank
-        distance ``dist_idx``, the ``distance`` |t|, the pose ``R`` (n, 3, 3) and the homography ``H``
-        (n, 3, 3) from the bank crop to the image."""
+        distance ``dist_idx``, the ``distance`` |t|, the pose ``R`` (n, 3, 3), the homography ``H``
+        (n, 3, 3) from the bank crop to the image and its ``area_scale`` (n,) at the crop centre."""
         distances = self.bank.distances
         distance = t.norm(dim=-1)
         dist_idx = (distances[None].log() - distance[:, None].log()).abs().argmin(dim=1)
@@ -169,15 +169,16 @@ class SceneComposer:
         R = turn @ self.view_rotations[view]
         shrink = torch.diag_embed(torch.stack([scale, scale, torch.ones_like(scale)], -1))
         H = self.K @ turn @ shrink @ self.K_crop_inv[obj, dist_idx]
-        return {"obj": obj, "view": view, "light": light, "dist_idx": dist_idx, "distance": distance, "R": R, "t": t, "H": H}
+        area_scale = homography_area_scale(H, self.bank.K[obj, dist_idx, :2, 2])  # at the crop centre
+        return {"obj": obj, "view": view, "light": light, "dist_idx": dist_idx, "distance": distance, "R": R,
+                "t": t, "H": H, "area_scale": area_scale}
 
     def warp(self, pose: dict[str, Tensor], index: Tensor) -> Tensor:
         """The instances ``index`` of ``pose`` warped into the S x S image: (N, 4, S, S) premultiplied RGB and
         alpha in [0, 1], on the device. Each instance samples the finest pyramid level (``bank_pyramid``) it
         shrinks by at most 2x, so a crop shrunk several times is not aliased."""
         H = pose["H"][index]
-        crop_centre = self.bank.K[:, :, :2, 2][pose["obj"][index], pose["dist_idx"][index]]
-        magnification = homography_area_scale(H, crop_centre).sqrt()
+        magnification = pose["area_scale"][index].sqrt()
         # the finest level shrunk at most 2x: as sharp as a render at the image's own resolution
         level = (-magnification.log2()).floor().clamp(0, len(self.levels) - 1).long()
         S = self.config.image_size
@@ -229,10 +230,9 @@ class SceneComposer:
         layers[in_use.to(self.device)] = warped
         rgb, alpha = layers[:, :, :3], layers[:, :, 3].clamp(0, 1)  # rgb premultiplied by alpha
 
-        crop_centre = self.bank.K[:, :, :2, 2][pose["obj"][flat], pose["dist_idx"][flat]]
         full_area = torch.ones(B, M)  # silhouette pixels in and beyond the image
         full_area[in_use] = (self.area[pose["obj"][flat], pose["view"][flat], pose["dist_idx"][flat]]
-                             * homography_area_scale(pose["H"][flat], crop_centre)).float()
+                             * pose["area_scale"][flat]).float()
         transparency, weight, visible, pixels = _front_to_back(alpha)
         fraction = (pixels / full_area).clamp(max=1.0) * in_use
         keep = in_use & (fraction >= cfg.min_visib_fract) & (pixels >= cfg.min_visib_pixels)

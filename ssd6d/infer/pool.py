@@ -31,8 +31,6 @@ from torch import Tensor
 from ssd6d.geometry.box_translation import translation_from_box
 from ssd6d.geometry.rotation import ray_rotation
 
-__all__ = ["HypothesisPool", "fit_translation_to_box", "hypothesis_pool", "ray_rotation"]
-
 
 class HypothesisPool(NamedTuple):
     """Pose hypotheses of N detections, P = top_views * top_inplanes each, by decreasing score.
