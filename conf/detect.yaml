@@ -1,14 +1,17 @@
 # python -m ssd6d.detect checkpoint=runs/<time>/checkpoints/best.pt input=path/to/image_or_folder
+# python -m ssd6d.detect checkpoint=lmo input=path/to/photos   (the LM-O checkpoint shipped in the package)
 # Writes <out_dir>/results.csv (BOP results, best pose per detection) and <out_dir>/overlays/<image>.png.
 defaults:
   - _self_
 
-checkpoint: ???          # an ssd6d checkpoint (.pt) from python -m ssd6d.train
+checkpoint: ???          # an ssd6d checkpoint (.pt) from python -m ssd6d.train, or the name of one shipped
+                         # in the package (ssd6d/assets/checkpoints/<name>.pt, e.g. lmo)
 input: ???               # one image (.png, .jpg) or a folder of them
 out_dir: runs/detect/${now:%Y-%m-%d_%H-%M-%S}
 intrinsics: null         # null = the checkpoint's training K scaled to each image; or a BOP camera.json
                          # (fx, fy, cx, cy, width, height), whose size must match the images
-dataset_root: null       # BOP dataset with the object meshes; null = the checkpoint's dataset_root
+dataset_root: null       # BOP dataset with the object meshes; null = the meshes stored in the checkpoint
+                         # (older checkpoints without them: the checkpoint's dataset_root)
 models_subdir: models
 scene_id: 0              # written to the results CSV; im_id is the image's numeric name, else its index
 device: cpu

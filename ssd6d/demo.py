@@ -4,7 +4,10 @@
    scikit-image's photographs (``conf/exp/demo.yaml``, bounded by ``train.max_minutes``);
 2. renders held-out synthetic test scenes (another seed) as a BOP ``test`` split;
 3. detects, refines (RGB contours) and verifies every hypothesis pool, writing ``results.csv`` and overlays;
-4. evaluates (``ssd6d.eval.report``) and prints the metrics table.
+4. evaluates (``ssd6d.eval.report``) and prints the metrics table;
+5. runs the shipped LM-O checkpoint (``checkpoint=lmo``, ``conf/exp/lmo_cpu.yaml``) on three real LM-O frames
+   shipped in ``ssd6d/assets/lmo_frames`` (CC BY-SA 4.0, see its ATTRIBUTION.md), with RGB refinement, and
+   prints their metrics: ``real_frames/`` (results.csv, overlays, eval/).
 
 Everything lands in one run directory: ``config.yaml``, ``tensorboard/``, ``checkpoints/``, ``test_data/``,
 ``results.csv``, ``overlays/<scene>_<image>.png``, ``eval/`` (tables, metrics.json, plots). Arguments are Hydra overrides of
@@ -21,7 +24,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
+from ssd6d.assets import LMO_FRAMES_ROOT
 from ssd6d.data.synth import write_synthetic_dataset
 from ssd6d.detect import CONF_DIR
 from ssd6d.pipeline import test_checkpoint
@@ -44,20 +47,30 @@ def run_demo(overrides: list[str]) -> dict:
     cfg = demo_config(overrides)
     started = time.perf_counter()
 
-    print(f"[1/4] rendering the view bank (cached), then training {cfg.model.backbone} on composed scenes "
+    print(f"[1/5] rendering the view bank (cached), then training {cfg.model.backbone} on composed scenes "
           f"({cfg.train.steps} steps, at most {cfg.train.max_minutes} min)")
     train(cfg, run_dir)
 
-    print(f"[2/4] rendering {cfg.demo.test_images} held-out test scenes")
+    print(f"[2/5] rendering {cfg.demo.test_images} held-out test scenes")
     data = instantiate(cfg.data, _convert_="all")
     test_root = write_synthetic_dataset(run_dir / "test_data", data.generator, cfg.demo.test_images,
                                         seed=cfg.seed + TEST_SEED_OFFSET, split="test")
 
-    print(f"[3/4] detection, refinement ({cfg.demo.refine}) and verification; [4/4] evaluation")
+    print(f"[3/5] detection, refinement ({cfg.demo.refine}) and verification; [4/5] evaluation")
     report = test_checkpoint(run_dir / "checkpoints" / "best.pt", test_root, run_dir,
                              OmegaConf.to_container(cfg.demo.infer, resolve=True), "test", cfg.demo.refine,
                              DEMO_NAMES)
     print(report["markdown"])
+
+    real = cfg.demo.real_frames
+    if real.checkpoint is not None:
+        print(f"[5/5] the shipped checkpoint {real.checkpoint!r} on {LMO_FRAMES_ROOT.name}: three real LM-O "
+              f"frames (refine={real.refine})")
+        real_report = test_checkpoint(real.checkpoint, LMO_FRAMES_ROOT, run_dir / "real_frames",
+                                      OmegaConf.to_container(real.infer, resolve=True), "test", real.refine)
+        print(real_report["markdown"])
+        print(f"overlays of the real frames: {run_dir / 'real_frames' / 'overlays'}")
+        report["real_frames"] = real_report
     print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min; everything is in {run_dir}")
     return report
 

@@ -1,5 +1,10 @@
 """``python -m ssd6d.detect``: detect objects and their 6D poses in images with a trained checkpoint
-(see conf/detect.yaml). Writes a BOP results CSV and, per image, an overlay PNG."""
+(see conf/detect.yaml). Writes a BOP results CSV and, per image, an overlay PNG.
+
+``checkpoint=`` is a .pt file or the name of a checkpoint shipped in the package (``checkpoint=lmo``, see
+``ssd6d.model.checkpoint.resolve_checkpoint``); a checkpoint that carries its object models needs no dataset,
+and with ``intrinsics=null`` the camera is the checkpoint's training K scaled to each image.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ssd6d.data.bop import write_results_csv
 from ssd6d.infer.overlay import draw_detections
+from ssd6d.model.checkpoint import resolve_checkpoint
 from ssd6d.pipeline import build_detector, detect_image, renderer_for, write_png
 from ssd6d.refine import REFINE_MODES
 
@@ -83,10 +89,21 @@ def read_depth(path: Path, depth_scale: float, size: tuple[int, int]) -> torch.T
     return torch.from_numpy(depth.astype(np.float64) * depth_scale / 1000.0)
 
 
+def detection_summary(detections, meta: dict, shown: int = 5) -> str:
+    """": ape 0.91, can 0.55 (+3 more)" for the best ``shown`` detections, "" when there are none."""
+    if not len(detections):
+        return ""
+    names = meta.get("names", {})
+    pairs = list(zip(detections.obj_ids.tolist(), detections.scores.tolist()))[:shown]
+    more = f" (+{len(detections) - shown} more)" if len(detections) > shown else ""
+    return ": " + ", ".join(f"{names.get(i, i)} {score:.2f}" for i, score in pairs) + more
+
+
 def detect(cfg: DictConfig) -> Path:
     """Run the detector of ``cfg`` (conf/detect.yaml) over its input; returns the results CSV path."""
     detector, meta, models = build_detector(
-        to_absolute_path(cfg.checkpoint), OmegaConf.to_container(cfg.infer, resolve=True),
+        resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path(".")),
+        OmegaConf.to_container(cfg.infer, resolve=True),
         to_absolute_path(cfg.dataset_root) if cfg.dataset_root else None, cfg.models_subdir, cfg.device,
     )
     if cfg.intrinsics:
@@ -119,7 +136,8 @@ def detect(cfg: DictConfig) -> Path:
         detections = detect_image(detector, rgb, K, cfg.refine, renderer, depth)
         seconds = time.perf_counter() - start
         estimates += detections.to_pose_estimates(cfg.scene_id, image_id(path, index), seconds)
-        print(f"{path.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms")
+        summary = detection_summary(detections, meta)
+        print(f"{path.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms{summary}")
         if cfg.overlays:
             if cfg.render_outlines:
                 renderer = renderer_for(renderer, models, width, height)

@@ -1,6 +1,7 @@
 """Checkpoint -> detections -> refined, verified poses -> evaluation: the glue the CLIs share.
 
-``build_detector`` makes a ``Detector`` from a checkpoint; ``detect_image`` runs it on one image and,
+``build_detector`` makes a ``Detector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
+object models unless a dataset is given); ``detect_image`` runs it on one image and,
 with ``refine`` = "rgb" | "rgbd", refines and verifies every hypothesis pool; ``detect_frames`` does that
 for BOP frames (writing overlays), and ``test_checkpoint`` adds the BOP results CSV and the evaluation
 report of a whole split. Conventions as in ``ssd6d``: metres, OpenCV camera, xyxy boxes.
@@ -17,21 +18,33 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ssd6d.data.bop import load_frames, load_models, write_atomic, write_results_csv
+from ssd6d.data.bop import load_frames, write_atomic, write_results_csv
 from ssd6d.eval.report import evaluate_results
 from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import Detector
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.overlay import draw_detections
-from ssd6d.model.checkpoint import load_checkpoint
+from ssd6d.model.checkpoint import (
+    checkpoint_object_names,
+    model_from_checkpoint,
+    models_for_checkpoint,
+    read_checkpoint,
+    resolve_checkpoint,
+)
 from ssd6d.refine import refine_and_select
 
 
 def build_detector(checkpoint, infer: dict, dataset_root=None, models_subdir: str = "models", device: str = "cpu"):
-    """The Detector of a checkpoint (``infer``: conf/detect.yaml's infer group). Returns (detector, meta, models)."""
-    model, meta = load_checkpoint(checkpoint, map_location=device)
-    root = Path(dataset_root or meta["dataset_root"])
-    models = load_models(root, models_subdir, meta["obj_ids"])
+    """The Detector of a checkpoint (a path or a shipped name, ``ssd6d.model.checkpoint.resolve_checkpoint``;
+    ``infer``: conf/detect.yaml's infer group). The object models come from ``dataset_root/models_subdir``
+    when given, else from the checkpoint itself, else (a checkpoint without objects) from its training
+    dataset (``models_for_checkpoint``). Returns (detector, meta, models); meta gains ``names``
+    ``{obj_id: name}``."""
+    path = resolve_checkpoint(checkpoint)
+    payload = read_checkpoint(path, map_location=device)
+    model = model_from_checkpoint(payload, device, str(path))
+    models = models_for_checkpoint(payload, dataset_root, models_subdir, str(path))
+    meta = dict(payload["meta"], names=checkpoint_object_names(payload))
     detector = Detector(
         model,
         meta["obj_ids"],

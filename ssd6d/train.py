@@ -24,6 +24,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
+from ssd6d.model.checkpoint import object_entries
 from ssd6d.pipeline import test_checkpoint
 from ssd6d.training.batches import CollateWithTargets, validation_loader
 from ssd6d.training.checkpoints import resume_checkpoint_path
@@ -83,7 +84,8 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         optimizer = instantiate(cfg.optim.optimizer)([p for p in model.parameters() if p.requires_grad])
         scheduler = instantiate(cfg.optim.scheduler)(optimizer) if cfg.optim.scheduler is not None else None
         trainer = Trainer(model, instantiate(cfg.loss), optimizer, scheduler, instantiate(cfg.augment, _convert_="all"),
-                          train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings)
+                          train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings,
+                          objects=object_entries(data.models, data.meta["obj_ids"]))
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))
         torch.manual_seed(cfg.seed + 7919 * context.rank + trainer.step)  # augmentation differs per rank and step

@@ -61,3 +61,10 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
     box_fit_iterations: 3
     off_axis: true       # the labels are ray-relative
     cache_dir: null
+  real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
+    checkpoint: lmo      # a shipped name or a path; null = skip
+    refine: rgb
+    infer:
+      score_threshold: 0.3
+      top_k: 20
+      off_axis: true

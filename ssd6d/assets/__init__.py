@@ -10,5 +10,8 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 LMO_DEMO_ROOT = Path(__file__).resolve().parent / "lmo_demo"
+# three real LM-O test frames (scene 2, images 3, 8, 17) as a BOP root with models_eval/: CC BY-SA 4.0, see
+# lmo_frames/ATTRIBUTION.md; make demo runs the shipped checkpoint (checkpoints/lmo.pt) on them
+LMO_FRAMES_ROOT = Path(__file__).resolve().parent / "lmo_frames"
 
 OmegaConf.register_new_resolver("ssd6d_demo_root", lambda: str(LMO_DEMO_ROOT), replace=True)

@@ -10,11 +10,17 @@ the binned range), a depth ``z`` (uniform in ``distance_range``) and an image po
     H = K · R_ray(t) · R_z(a) · diag(s, s, 1) · K_crop^-1,   s = d_bank / |t|
 
 (``ssd6d.render.view_bank``): the image of the pose ``R = R_ray(t) R_z(a) R(view)`` at ``t``, exact but
-for the distance scale. The instances are laid over a background crop front to back by distance (alpha
-compositing: each pixel shows the nearest object covering it), so they occlude each other. Visible masks,
+for the distance scale. The instances are laid over a background front to back by distance (alpha
+compositing: each pixel shows the nearest layer covering it), so they occlude each other. Visible masks,
 tight boxes and visible fractions come from the warped silhouettes; instances below ``min_visib_fract`` or
 ``min_visib_pixels`` are taken out of the picture, as ``ssd6d.data.synth`` does. Labels are those of the
 pose relative to its viewing ray (``PoseLabeler``), i.e. of ``R_z(a) R(view)``: what the picture shows.
+
+Domain randomization (we train on renders and test on real photos, ``ssd6d.data.textures``): the background
+is a crop of a photo or, for a fraction ``procedural_background_p`` of the images, a procedural texture,
+either with a random colour shift; up to ``max_distractors`` random shapes filled with such backgrounds are
+layers of the same compositing at random depths in ``distance_range``, so they occlude objects and objects
+occlude them. Distractors carry no label; the objects' visibility accounts for them.
 
 All randomness comes from the ``torch.Generator`` given to ``compose``: the same generator state gives the
 same batch, on any device.
@@ -31,6 +37,7 @@ from torch import Tensor
 
 from ssd6d.data.dataset import PoseLabeler
 from ssd6d.data.synth import check_counts_and_distances
+from ssd6d.data.textures import procedural_textures, random_shape_alphas
 from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
 from ssd6d.render.view_bank import ViewBank
 
@@ -52,11 +59,23 @@ class CompositionConfig:
     # each instance's colours times a random gain in [1 - j, 1 + j] (and a tint of a third of that per
     # channel): the light on an object varies independently of the background's
     instance_gain_jitter: float = 0.3
+    # each background's gain and contrast (about its mean) in [1 - j, 1 + j], a tint of a third of that
+    background_color_jitter: float = 0.3
+    procedural_background_p: float = 0.3  # images (and distractor fills) with a procedural texture, no photo
+    max_distractors: int = 3  # unlabelled occluders per image, uniform in 0..max_distractors
+    distractor_size: tuple[float, float] = (0.1, 0.4)  # diameter of a distractor's circumcircle / image side
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
-        if not 0 <= self.instance_gain_jitter < 1:
-            raise ValueError(f"instance_gain_jitter must be in [0, 1), got {self.instance_gain_jitter}")
+        for name in ("instance_gain_jitter", "background_color_jitter"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
+        if not 0 <= self.procedural_background_p <= 1:
+            raise ValueError(f"procedural_background_p must be in [0, 1], got {self.procedural_background_p}")
+        if self.max_distractors < 0:
+            raise ValueError(f"max_distractors must be >= 0, got {self.max_distractors}")
+        if not 0 < self.distractor_size[0] <= self.distractor_size[1]:
+            raise ValueError(f"distractor_size must be (min, max) with 0 < min <= max, got {self.distractor_size}")
         if self.image_size < 8:
             raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
 
@@ -193,20 +212,60 @@ class SceneComposer:
                                                          (S, S), align_corners=True)
         return out
 
-    def backgrounds_batch(self, generator: torch.Generator, batch_size: int) -> Tensor:
-        """(B, 3, S, S) float random square crops of random photos, resized to S."""
+    def photo_crops(self, generator: torch.Generator, n: int) -> Tensor:
+        """(n, 3, S, S) float random square crops of random photos, resized to S."""
         P, _, h, w = self.backgrounds.shape
-        index = torch.randint(P, (batch_size,), generator=generator)
+        index = torch.randint(P, (n,), generator=generator)
         lo, hi = self.config.background_crop
-        side = (lo + (hi - lo) * torch.rand(batch_size, generator=generator)) * min(h, w)
-        x0 = torch.rand(batch_size, generator=generator) * (w - side)
-        y0 = torch.rand(batch_size, generator=generator) * (h - side)
+        side = (lo + (hi - lo) * torch.rand(n, generator=generator)) * min(h, w)
+        x0 = torch.rand(n, generator=generator) * (w - side)
+        y0 = torch.rand(n, generator=generator) * (h - side)
         x1, y1 = x0 + side - 1, y0 + side - 1
         corners = torch.stack([torch.stack([x0, y0], -1), torch.stack([x1, y0], -1), torch.stack([x1, y1], -1),
                                torch.stack([x0, y1], -1)], 1).to(self.device)
-        photos = self.backgrounds[index.to(self.device)].float() / 255
         S = self.config.image_size
-        return crop_and_resize(photos, corners, (S, S), align_corners=True).clamp(0, 1)
+        if n == 0:
+            return torch.zeros(0, 3, S, S, device=self.device)
+        photos = self.backgrounds[index.to(self.device)].float()  # scaled to [0, 1] once cropped: fewer pixels
+        return (crop_and_resize(photos, corners, (S, S), align_corners=True) / 255).clamp(0, 1)
+
+    def backgrounds_batch(self, generator: torch.Generator, batch_size: int) -> Tensor:
+        """(B, 3, S, S) float backgrounds: photo crops (``photo_crops``) or, each with probability
+        ``procedural_background_p``, procedural textures; then a random gain, contrast and tint each."""
+        cfg, S, B = self.config, self.config.image_size, batch_size
+        if cfg.procedural_background_p == 0:  # no draw: randomization off gives the batches of before it
+            images = self.photo_crops(generator, B)
+        else:
+            procedural = torch.rand(B, generator=generator) < cfg.procedural_background_p
+            images = torch.empty(B, 3, S, S, device=self.device)
+            images[(~procedural).to(self.device)] = self.photo_crops(generator, int((~procedural).sum()))
+            images[procedural.to(self.device)] = procedural_textures(generator, int(procedural.sum()), S,
+                                                                     self.device)
+        j = cfg.background_color_jitter
+        if j > 0:  # real photos are shot under other light and white balance than the background photos
+            gain, contrast = (1 + j * (2 * torch.rand(2, B, 1, 1, 1, generator=generator) - 1)).to(self.device)
+            tint = (1 + j / 3 * (2 * torch.rand(B, 3, 1, 1, generator=generator) - 1)).to(self.device)
+            mean = images.mean((1, 2, 3), keepdim=True)
+            images = (((images - mean) * contrast + mean) * gain * tint).clamp(0, 1)
+        return images
+
+    def sample_distractors(self, generator: torch.Generator, batch_size: int) -> Tensor:
+        """(B, D) float64 distances (metres, uniform in ``distance_range`` like the objects') of each image's
+        0..``max_distractors`` distractors, inf for the slots not in use. D = 0 draws nothing."""
+        cfg, B, D = self.config, batch_size, self.config.max_distractors
+        if D == 0:
+            return torch.zeros(B, 0, dtype=torch.float64)
+        counts = torch.randint(D + 1, (B,), generator=generator)
+        lo, hi = cfg.distance_range
+        distance = lo + (hi - lo) * torch.rand(B, D, generator=generator, dtype=torch.float64)
+        return distance.masked_fill(torch.arange(D) >= counts[:, None], math.inf)
+
+    def distractors(self, generator: torch.Generator, n: int) -> Tensor:
+        """(n, 4, S, S) random shapes (``ssd6d.data.textures.random_shape_alphas``) filled with backgrounds
+        (``backgrounds_batch``): premultiplied RGB and alpha, as ``warp`` gives the objects."""
+        S = self.config.image_size
+        alpha = random_shape_alphas(generator, n, S, self.config.distractor_size, self.device)
+        return torch.cat([self.backgrounds_batch(generator, n) * alpha, alpha], 1)
 
     def compose(self, generator: torch.Generator, batch_size: int) -> tuple[Tensor, list[dict]]:
         """A batch: images (B, 3, S, S) on the device and one ground-truth dict per image (the keys of
@@ -214,37 +273,45 @@ class SceneComposer:
         cfg, S = self.config, self.config.image_size
         B, M = batch_size, cfg.max_objects
         counts = torch.randint(cfg.min_objects, cfg.max_objects + 1, (B,), generator=generator)
-        in_use = torch.arange(M)[None] < counts[:, None]  # (B, M); after sorting by distance, still these
         pose = self.sample_poses(generator, B * M)
         background = self.backgrounds_batch(generator, B)
+        distractor_distance = self.sample_distractors(generator, B)  # (B, D)
 
-        # warp only the slots in use; nearest first within each image
-        order = pose["distance"].reshape(B, M).masked_fill(~in_use, math.inf).argsort(dim=1)
-        flat = (order + torch.arange(B)[:, None] * M)[in_use]  # the slots in use, nearest first
+        # the layers of each image nearest first: slots 0..M-1 objects, M.. distractors (those in use)
+        distance = torch.cat([pose["distance"].reshape(B, M).masked_fill(torch.arange(M) >= counts[:, None],
+                                                                         math.inf), distractor_distance], 1)
+        layer_counts = counts + distractor_distance.isfinite().sum(1)
+        T = int(layer_counts.max())  # layers needed (the rest are empty in every image)
+        order = distance.argsort(dim=1)[:, :T]  # (B, T) slot of each layer
+        in_use = torch.arange(T)[None] < layer_counts[:, None]  # (B, T)
+        is_object = in_use & (order < M)
+        is_distractor = in_use & (order >= M)
+        flat = (order + torch.arange(B)[:, None] * M)[is_object]  # objects in use, image by image, nearest first
         warped = self.warp(pose, flat)
         j = cfg.instance_gain_jitter
         gain = (1 + j * (2 * torch.rand(len(flat), 1, generator=generator) - 1)) \
             * (1 + j / 3 * (2 * torch.rand(len(flat), 3, generator=generator) - 1))
         warped[:, :3] *= gain[:, :, None, None].to(warped)
-        layers = warped.new_zeros(B, M, 4, S, S)
-        layers[in_use.to(self.device)] = warped
+        layers = warped.new_zeros(B, T, 4, S, S)
+        layers[is_object.to(self.device)] = warped
+        layers[is_distractor.to(self.device)] = self.distractors(generator, int(is_distractor.sum()))
         rgb, alpha = layers[:, :, :3], layers[:, :, 3].clamp(0, 1)  # rgb premultiplied by alpha
 
-        full_area = torch.ones(B, M)  # silhouette pixels in and beyond the image
-        full_area[in_use] = (self.area[pose["obj"][flat], pose["view"][flat], pose["dist_idx"][flat]]
-                             * pose["area_scale"][flat]).float()
+        full_area = torch.ones(B, T)  # objects' silhouette pixels in and beyond the image
+        full_area[is_object] = (self.area[pose["obj"][flat], pose["view"][flat], pose["dist_idx"][flat]]
+                                * pose["area_scale"][flat]).float()
         transparency, weight, visible, pixels = _front_to_back(alpha)
-        fraction = (pixels / full_area).clamp(max=1.0) * in_use
-        keep = in_use & (fraction >= cfg.min_visib_fract) & (pixels >= cfg.min_visib_pixels)
-        if (keep != in_use).any():  # take the hardly visible ones out; uncovering only adds visibility
-            kept = keep.to(alpha.device)[:, :, None, None]
+        fraction = (pixels / full_area).clamp(max=1.0) * is_object
+        keep = is_object & (fraction >= cfg.min_visib_fract) & (pixels >= cfg.min_visib_pixels)
+        if (keep != is_object).any():  # take the hardly visible ones out; uncovering only adds visibility
+            kept = (keep | is_distractor).to(alpha.device)[:, :, None, None]
             alpha, rgb = alpha * kept, rgb * kept[:, :, None]
             transparency, weight, visible, pixels = _front_to_back(alpha)
             fraction = (pixels / full_area).clamp(max=1.0) * keep
         # premultiplied "over", front to back: each layer shows through the transparency of those in front
         images = (transparency[:, :, None] * rgb).sum(1) + (1 - weight.sum(1, keepdim=True)) * background
-        position = torch.full((B, M), -1, dtype=torch.long)
-        position[in_use] = torch.arange(len(flat))
+        position = torch.full((B, T), -1, dtype=torch.long)
+        position[is_object] = torch.arange(len(flat))
         instance = flat[position[keep]]  # the kept instances, image by image, nearest first
         ground_truth = self._ground_truth(pose, instance, keep.nonzero()[:, 0], boxes_of_masks(visible).cpu()[keep],
                                           fraction[keep], B)

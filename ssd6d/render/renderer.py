@@ -65,21 +65,32 @@ def _no_context_message(err: Exception) -> str:
     )
 
 
+MAX_EXTRA_LIGHTS = 3  # directional lights beyond the first that a Renderer holds
+
+
 @dataclass(frozen=True)
 class LightSpec:
-    """Scene lighting: grey ambient light plus one directional light.
+    """Scene lighting: grey ambient light plus one directional light (and up to ``MAX_EXTRA_LIGHTS`` more),
+    and the surfaces' glossiness.
 
     ambient: ambient intensity (>= 0) added to every surface.
     direction: (3,) direction the light travels, in the OpenCV camera frame ((0, 0, 1) = from the camera
         into the scene); normalised on use.
     intensity: directional light intensity (>= 0); about 3 renders a frontal surface near its own colour.
     color: (3,) RGB colour of the directional light in [0, 1].
+    extra: further directional lights, each ``(direction, intensity, color)`` as above.
+    metallic, roughness: PBR material factors in [0, 1] for every mesh; None = each mesh's own (pyrender
+        gives vertex-coloured meshes 0.2 and 0.8: matte; lower roughness and higher metallic give
+        highlights, as on glossy plastic).
     """
 
     ambient: float = 0.3
     direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
     intensity: float = 3.0
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    extra: tuple[tuple[tuple[float, float, float], float, tuple[float, float, float]], ...] = ()
+    metallic: float | None = None
+    roughness: float | None = None
 
     def __post_init__(self):
         direction = np.asarray(self.direction, dtype=float)
@@ -91,21 +102,44 @@ class LightSpec:
             )
         if np.shape(self.color) != (3,):
             raise ValueError(f"LightSpec.color must be an RGB triple, got {self.color}")
+        if len(self.extra) > MAX_EXTRA_LIGHTS:
+            raise ValueError(f"LightSpec holds at most {MAX_EXTRA_LIGHTS} extra lights, got {len(self.extra)}")
+        for direction, intensity, color in self.extra:
+            LightSpec(direction=direction, intensity=intensity, color=color)  # the same checks
+        if any(f is not None and not 0 <= f <= 1 for f in (self.metallic, self.roughness)):
+            raise ValueError(f"LightSpec metallic and roughness must be in [0, 1], got {self.metallic}, "
+                             f"{self.roughness}")
 
 
-def random_light(rng: np.random.Generator) -> LightSpec:
+def random_light(rng: np.random.Generator, max_lights: int = 1, material_jitter: bool = False) -> LightSpec:
     """A random light for synthetic data: ambient in [0.1, 0.6], a directional light from the camera's
-    side (within ~70 degrees of the viewing axis) with intensity in [1, 6] and a slightly tinted colour."""
-    direction = rng.normal(size=3)
-    direction[2] = 0.0
-    direction = direction / max(np.linalg.norm(direction), 1e-9) * np.tan(np.radians(rng.uniform(0.0, 70.0)))
-    direction[2] = 1.0  # travels into the scene
-    return LightSpec(
-        ambient=float(rng.uniform(0.1, 0.6)),
-        direction=tuple(float(v) for v in direction / np.linalg.norm(direction)),
-        intensity=float(rng.uniform(1.0, 6.0)),
-        color=tuple(float(v) for v in rng.uniform(0.85, 1.0, size=3)),
-    )
+    side (within ~70 degrees of the viewing axis) with intensity in [1, 6] and a slightly tinted colour.
+
+    ``max_lights > 1``: a random number of lights in 1..max_lights (their intensities shared out), the
+    extra ones from any direction in front of the object and more strongly tinted. ``material_jitter``:
+    random metallic [0, 0.5] and roughness [0.3, 1] (highlights of varying size and strength). The first
+    draws are those of the single-light default, so its sequence stays what it was."""
+    if not 1 <= max_lights <= MAX_EXTRA_LIGHTS + 1:
+        raise ValueError(f"max_lights must be in 1..{MAX_EXTRA_LIGHTS + 1}, got {max_lights}")
+
+    def direction_within(max_deg: float) -> tuple[float, ...]:
+        d = rng.normal(size=3)
+        d[2] = 0.0
+        d = d / max(np.linalg.norm(d), 1e-9) * np.tan(np.radians(rng.uniform(0.0, max_deg)))
+        d[2] = 1.0  # travels into the scene
+        return tuple(float(v) for v in d / np.linalg.norm(d))
+
+    direction = direction_within(70.0)
+    ambient, intensity = float(rng.uniform(0.1, 0.6)), float(rng.uniform(1.0, 6.0))
+    color = tuple(float(v) for v in rng.uniform(0.85, 1.0, size=3))
+    count = int(rng.integers(1, max_lights + 1)) if max_lights > 1 else 1
+    extra = tuple((direction_within(85.0), intensity / count, tuple(float(v) for v in rng.uniform(0.6, 1.0, 3)))
+                  for _ in range(count - 1))
+    material = {}
+    if material_jitter:
+        material = {"metallic": float(rng.uniform(0.0, 0.5)), "roughness": float(rng.uniform(0.3, 1.0))}
+    return LightSpec(ambient=ambient, direction=direction, intensity=intensity / count, color=color, extra=extra,
+                     **material)
 
 
 @dataclass
@@ -230,6 +264,10 @@ class Renderer:
             pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=Z_NEAR, zfar=Z_FAR), pose=np.eye(4)
         )
         self._light_node = self._scene.add(pyrender.DirectionalLight())
+        self._own_materials = {primitive: (primitive.material.metallicFactor, primitive.material.roughnessFactor)
+                               for anchor in self._anchors.values() for primitive in anchor.mesh.primitives}
+        self._extra_light_nodes = [self._scene.add(pyrender.DirectionalLight(intensity=0.0))
+                                   for _ in range(MAX_EXTRA_LIGHTS)]
         self._gl = None  # pyrender.OffscreenRenderer, created lazily
         self._gl_pid = None  # the process that owns the context
 
@@ -347,6 +385,13 @@ class Renderer:
         self._light_node.light.intensity = light.intensity
         self._light_node.light.color = np.asarray(light.color, dtype=float)
         self._scene.set_pose(self._light_node, _light_pose(light.direction))
+        for k, node in enumerate(self._extra_light_nodes):  # unused ones stay in the scene, switched off
+            direction, intensity, color = light.extra[k] if k < len(light.extra) else ((0, 0, 1), 0.0, (1, 1, 1))
+            node.light.intensity, node.light.color = intensity, np.asarray(color, dtype=float)
+            self._scene.set_pose(node, _light_pose(direction))
+        for primitive, (metallic, roughness) in self._own_materials.items():  # uniforms: no re-upload
+            primitive.material.metallicFactor = metallic if light.metallic is None else light.metallic
+            primitive.material.roughnessFactor = roughness if light.roughness is None else light.roughness
 
     def _place_instances(self, obj_ids: list[int], poses_gl: np.ndarray) -> list:
         """Pose one node per instance: each object's anchor first, then extra nodes for repeats."""

@@ -24,6 +24,7 @@ import hashlib
 import math
 import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,7 +45,8 @@ CROP_MARGIN_PX = 1.5  # the bounding sphere's image stays this far inside the cr
 class ViewBankConfig:
     """What a bank holds: ``view_level`` / ``hemisphere`` (its sphere), ``distances`` (metres, along the
     axis), ``crop_size`` pixels, ``num_lights`` random lightings per object, view and distance (each drawn
-    from ``light_seed`` and those indices)."""
+    from ``light_seed`` and those indices), each of 1..``max_lights`` directional lights and, with
+    ``material_jitter``, its own glossiness (``ssd6d.render.renderer.random_light``)."""
 
     view_level: int = 2
     hemisphere: bool = True
@@ -52,6 +54,8 @@ class ViewBankConfig:
     crop_size: int = 128
     num_lights: int = 4
     light_seed: int = 0
+    max_lights: int = 1
+    material_jitter: bool = False
 
     def __post_init__(self):
         if not self.distances or min(self.distances) <= 0:
@@ -142,8 +146,8 @@ def _render_job(job: tuple[int, int, int, int]) -> tuple[tuple[int, int, int, in
     rgb, alpha = [], []
     for v in range(v0, v1):
         # lights of their own for every (object, view, distance): shading never ties a view to one light
-        lights = [random_light(np.random.default_rng([config.light_seed, obj_id, v, d, k]))
-                  for k in range(config.num_lights)]
+        lights = [random_light(np.random.default_rng([config.light_seed, obj_id, v, d, k]), config.max_lights,
+                               config.material_jitter) for k in range(config.num_lights)]
         R = _worker_state["rotations"][v]
         shaded = [renderer.render([obj_id], R[None], t, K_crop, light=light) for light in lights]
         rgb.append(np.stack([np.clip(r.rgb * 255 + 0.5, 0, 255).astype(np.uint8).transpose(2, 0, 1) for r in shaded]))
@@ -177,11 +181,11 @@ def render_view_bank(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig,
         bar.update((v1 - v0) * L)
 
     try:
-        if workers > 0:
-            context = multiprocessing.get_context("spawn")
-            with context.Pool(workers, initializer=_init_worker, initargs=(meshes, config)) as pool:
-                for result in pool.imap_unordered(_render_job, jobs):
-                    store(result)
+        if workers > 0:  # an executor, not a Pool: a worker that dies raises BrokenProcessPool, never hangs
+            with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), _init_worker,
+                                     (meshes, config)) as pool:
+                for future in as_completed([pool.submit(_render_job, job) for job in jobs]):
+                    store(future.result())
         else:
             _init_worker(meshes, config)
             try:

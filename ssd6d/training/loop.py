@@ -91,12 +91,14 @@ class Trainer:
         model_config: dict,
         meta: dict,
         settings: TrainSettings,
+        objects: list[dict] | None = None,
     ):
         self.model, self.loss_fn, self.optimizer, self.scheduler = model, loss_fn, optimizer, scheduler
         self.augment = augment.to(context.device)
         self.train_batches, self.val_loader, self.priors = train_batches, val_loader, priors
         self.context, self.settings = context, settings
         self.model_config, self.meta = model_config, meta
+        self.objects = objects  # the meshes and models_info every checkpoint carries (checkpoint.object_entries)
         self.checkpoint_dir = Path(run_dir) / CHECKPOINT_DIR
         self.logger = RunLogger(Path(run_dir) / "tensorboard", enabled=context.is_main)
         self.step = 0
@@ -125,7 +127,8 @@ class Trainer:
     def save(self, name: str) -> None:
         if self.context.is_main:
             save_checkpoint(self.checkpoint_dir / name, self.model, self.model_config, self.meta, self.optimizer,
-                            self.step, self.scheduler, extra=dict(best=self.best, monitor=self.settings.monitor))
+                            self.step, self.scheduler, extra=dict(best=self.best, monitor=self.settings.monitor),
+                            objects=self.objects)
 
     # ---- steps
 

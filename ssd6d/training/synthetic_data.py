@@ -63,6 +63,11 @@ def check_dataset_objects(root: str | Path, obj_ids: list[int] | None) -> list[i
     return sorted(set(wanted))
 
 
+# ``compose`` keys that are not CompositionConfig fields: the bank's and how it is built and fed
+_BANK_AND_RUNTIME_KEYS = {"bank_view_level", "bank_distances", "crop_size", "num_lights", "max_lights",
+                          "material_jitter", "cache_dir", "workers", "max_backgrounds", "prefetch"}
+
+
 class SyntheticTrainingData:
     """Synthetic scenes of the models of BOP dataset ``root``.
 
@@ -78,10 +83,11 @@ class SyntheticTrainingData:
         background_dir: folder of background photos (None = scikit-image's photographs).
         view_level, hemisphere, inplane_*_deg: the view sphere and in-plane bins (labels and sampling).
         scene: further ``SceneConfig`` fields (min_objects, max_objects, distance_range, ...).
-        compose: None, or the composed-batch settings: ``bank_view_level`` (None = ``view_level``),
-            ``bank_distances`` (None = the geometric mean of ``distance_range``), ``crop_size``,
-            ``num_lights``, ``cache_dir`` (None = no cache), ``workers`` (bank render processes),
-            ``instance_gain_jitter``, ``max_backgrounds``, ``prefetch``.
+        compose: None, or the composed-batch settings: the bank's ``bank_view_level`` (None =
+            ``view_level``), ``bank_distances`` (None = the geometric mean of ``distance_range``),
+            ``crop_size``, ``num_lights``, ``max_lights``, ``material_jitter``; ``cache_dir`` (None = no
+            cache), ``workers`` (bank render processes), ``max_backgrounds``, ``prefetch``; every other key
+            is a ``CompositionConfig`` field (randomization of the composed scenes).
     """
 
     def __init__(
@@ -144,7 +150,8 @@ class SyntheticTrainingData:
         level = c.get("bank_view_level")
         return ViewBankConfig(view_level=self.meta["view_level"] if level is None else level,
                               hemisphere=scene.hemisphere, distances=tuple(float(d) for d in distances),
-                              crop_size=c.get("crop_size", 128), num_lights=c.get("num_lights", 4))
+                              crop_size=c.get("crop_size", 128), num_lights=c.get("num_lights", 4),
+                              max_lights=c.get("max_lights", 1), material_jitter=c.get("material_jitter", False))
 
     def view_bank(self) -> ViewBank:
         if self._bank is None:
@@ -163,7 +170,8 @@ class SyntheticTrainingData:
             distance_range=scene.distance_range, border_margin=scene.border_margin,
             inplane_min_deg=scene.inplane_min_deg, inplane_max_deg=scene.inplane_max_deg,
             min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels,
-            instance_gain_jitter=self.compose.get("instance_gain_jitter", 0.3),
+            **{key: tuple(v) if isinstance(v, list) else v for key, v in self.compose.items()
+               if key not in _BANK_AND_RUNTIME_KEYS},
         )
         backgrounds = background_tensor(BackgroundPool(self.background_dir), min(2 * S, 512),
                                         self.compose.get("max_backgrounds", 256), self.seed)

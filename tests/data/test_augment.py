@@ -7,10 +7,13 @@ from kornia.augmentation.base import _AugmentationBase
 
 from ssd6d.data.augment import PhotometricAugment
 
-ALL_OFF = {"brightness_p": 0, "contrast_p": 0, "saturation_p": 0, "hue_p": 0, "blur_p": 0, "noise_p": 0}
-ALL_ON = {"brightness_p": 1, "contrast_p": 1, "saturation_p": 1, "hue_p": 1, "blur_p": 1, "noise_p": 1}
+PROBABILITIES = ("brightness_p", "contrast_p", "saturation_p", "hue_p", "gamma_p", "blur_p", "motion_blur_p",
+                 "noise_p", "jpeg_p")
+ALL_OFF = dict.fromkeys(PROBABILITIES, 0)
+ALL_ON = dict.fromkeys(PROBABILITIES, 1)
 STRONG = dict(
-    ALL_ON, brightness=0.4, contrast=0.5, saturation=0.8, hue=0.2, blur_sigma=(1.0, 2.0), noise_std=0.1
+    ALL_ON, brightness=0.4, contrast=0.5, saturation=0.8, hue=0.2, gamma=0.5, blur_sigma=(1.0, 2.0),
+    motion_blur_kernel=7, noise_std=0.1, jpeg_quality=(10, 30)
 )
 
 
@@ -39,8 +42,11 @@ def test_strong_settings_change_the_image():
         {"contrast": 0.4, "contrast_p": 1},
         {"saturation": 0.8, "saturation_p": 1},
         {"hue": 0.2, "hue_p": 1},
+        {"gamma": 0.5, "gamma_p": 1},
         {"blur_sigma": (1.5, 2.0), "blur_p": 1},
+        {"motion_blur_kernel": 7, "motion_blur_p": 1},
         {"noise_std": 0.05, "noise_p": 1},
+        {"jpeg_quality": (10, 30), "jpeg_p": 1},
     ],
 )
 def test_each_operation_follows_its_own_arguments(only):
@@ -67,10 +73,36 @@ def test_strength_semantics():
     assert noise.mean().abs() < 0.002
 
 
+def test_gamma_keeps_black_and_white_and_bends_the_mid_tones():
+    ramp = torch.linspace(0, 1, 11).expand(64, 3, 4, 11).contiguous()
+    torch.manual_seed(3)
+    out = PhotometricAugment(**{**ALL_OFF, "gamma": 0.3, "gamma_p": 1})(ramp)
+    assert torch.allclose(out[..., 0], torch.zeros(())) and torch.allclose(out[..., -1], torch.ones(()))
+    assert (out.diff(dim=-1) > 0).all()  # monotone
+    g = torch.log(out[:, 0, 0, 5]) / torch.log(torch.tensor(0.5))  # the exponent of each image, from x = 0.5
+    assert torch.allclose(out, ramp ** g[:, None, None, None], atol=1e-5)
+    assert g.min() >= 0.7 - 1e-4 and g.max() <= 1.3 + 1e-4 and g.max() - g.min() > 0.4
+
+
+def test_jpeg_codes_only_its_share_of_the_batch():
+    """JPEG (8 x 8 blocks) changes a textured image, keeps its shape, range and any size; with jpeg_p = 0.5
+    about half of the images are coded and the others are left exactly as they were."""
+    images = 0.2 + 0.6 * torch.rand(40, 3, 20, 28, generator=torch.Generator().manual_seed(9))
+    torch.manual_seed(4)
+    out = PhotometricAugment(**{**ALL_OFF, "jpeg_quality": (20, 60), "jpeg_p": 0.5})(images)
+    assert out.shape == images.shape and out.min() >= 0 and out.max() <= 1
+    changed = (out - images).abs().flatten(1).amax(1) > 0
+    assert 10 <= changed.sum() <= 30
+    assert (out[changed] - images[changed]).abs().mean() > 0.02
+    assert torch.equal(out[~changed], images[~changed])
+    torch.manual_seed(4)
+    assert torch.equal(PhotometricAugment(**{**ALL_OFF, "jpeg_quality": (20, 60), "jpeg_p": 0.5})(images), out)
+
+
 def test_no_flip_or_geometric_operation():
     augment = PhotometricAugment(**STRONG)
     ops = [m for m in augment.modules() if isinstance(m, _AugmentationBase)]
-    assert len(ops) == 6
+    assert len(ops) == 9
     assert all(isinstance(op, IntensityAugmentationBase2D) for op in ops)
     assert not any(isinstance(op, GeometricAugmentationBase2D) for op in ops)
     names = " ".join(type(m).__name__ for m in augment.modules()).lower()
@@ -128,3 +160,11 @@ def test_bad_input():
         PhotometricAugment(hue=0.7)
     with pytest.raises(ValueError, match="blur_kernel must be an odd size"):
         PhotometricAugment(blur_kernel=4)
+    with pytest.raises(ValueError, match="motion_blur_kernel must be an odd size"):
+        PhotometricAugment(motion_blur_kernel=2)
+    with pytest.raises(ValueError, match="gamma must be in"):
+        PhotometricAugment(gamma=1.0)
+    with pytest.raises(ValueError, match="jpeg_quality must be"):
+        PhotometricAugment(jpeg_quality=(0, 50))
+    with pytest.raises(ValueError, match="p must be in"):
+        PhotometricAugment(jpeg_p=1.5)

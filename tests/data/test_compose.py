@@ -206,3 +206,122 @@ def test_boxes_of_masks_and_area_scale_against_hand_values():
     jacobian = torch.autograd.functional.jacobian(f, p)
     assert homography_area_scale(H, p[None]).item() == pytest.approx(torch.linalg.det(jacobian).abs().item(), rel=1e-9)
 
+
+
+# --- domain randomization: backgrounds and distractors, on small images (fast) ---
+
+SMALL = 96
+K_SMALL = torch.diag(torch.tensor([SMALL / S, SMALL / S, 1.0], dtype=torch.float64)) @ K
+
+
+def _small(composer, backgrounds=None, cls=SceneComposer, **fields):
+    """A composer of the fixture's bank and labeler at 96 px (objects ~20 px across)."""
+    config = CompositionConfig(image_size=SMALL, max_objects=3, distance_range=(0.35, 0.5), inplane_min_deg=-30,
+                               inplane_max_deg=30, min_visib_pixels=20, **fields)
+    return cls(composer.bank, composer.labeler, composer.backgrounds if backgrounds is None else backgrounds,
+               K_SMALL, config)
+
+
+def test_procedural_backgrounds_use_no_photo(composer):
+    black = torch.zeros(2, 3, 32, 32, dtype=torch.uint8)
+    photos = _small(composer, black, procedural_background_p=0.0, background_color_jitter=0.0)
+    assert torch.equal(photos.backgrounds_batch(torch.Generator().manual_seed(0), 6), torch.zeros(6, 3, SMALL, SMALL))
+    textures = _small(composer, black, procedural_background_p=1.0, background_color_jitter=0.0)
+    backgrounds = textures.backgrounds_batch(torch.Generator().manual_seed(0), 6)
+    assert backgrounds.shape == (6, 3, SMALL, SMALL) and backgrounds.min() >= 0 and backgrounds.max() <= 1
+    assert (backgrounds.mean((1, 2, 3)) > 0.02).all()  # every image a texture, none a (black) photo
+    assert backgrounds.mean((2, 3)).std(0).min() > 0.05  # of different colours
+    images, _ = textures.compose(torch.Generator().manual_seed(0), 4)  # distractors filled with textures too
+    assert (images.mean((1, 2, 3)) > 0.02).all()
+
+
+def test_background_colour_jitter_shifts_gain_and_tint(composer):
+    grey = torch.full((2, 3, 32, 32), 128, dtype=torch.uint8)
+    plain = _small(composer, grey, procedural_background_p=0.0, background_color_jitter=0.0)
+    assert torch.allclose(plain.backgrounds_batch(torch.Generator().manual_seed(1), 4), torch.tensor(128 / 255))
+    j = 0.3
+    jittered = _small(composer, grey, procedural_background_p=0.0, background_color_jitter=j)
+    colours = jittered.backgrounds_batch(torch.Generator().manual_seed(1), 64)
+    assert torch.allclose(colours, colours[:, :, :1, :1].expand_as(colours), atol=1e-6)  # a flat photo stays flat
+    colours = colours[:, :, 0, 0]
+    assert colours.min() >= 128 / 255 * (1 - j) * (1 - j / 3) - 1e-6
+    assert colours.max() <= 128 / 255 * (1 + j) * (1 + j / 3) + 1e-6
+    assert colours.mean(1).std() > 0.05  # gain varies per image
+    assert (colours - colours.mean(1, keepdim=True)).abs().max() > 0.03  # and the tint per channel
+
+
+WALL_DISTANCE = 0.42  # metres, amid the objects' (0.35, 0.5)
+WALL_COLOUR = 0.25
+
+
+class _LeftWall(SceneComposer):
+    """One opaque distractor over the left half of every image at WALL_DISTANCE; it draws no random number,
+    so the objects are those of the composer without distractors under the same seed."""
+
+    def sample_distractors(self, generator, batch_size):
+        return torch.full((batch_size, 1), WALL_DISTANCE, dtype=torch.float64)
+
+    def distractors(self, generator, n):
+        alpha = torch.zeros(n, 1, SMALL, SMALL)
+        alpha[..., : SMALL // 2] = 1
+        return torch.cat([WALL_COLOUR * alpha.expand(n, 3, -1, -1), alpha], 1)
+
+
+def test_distractors_occlude_objects_and_are_not_labelled(composer):
+    plain = _small(composer, max_distractors=0)
+    walled = _small(composer, cls=_LeftWall, max_distractors=0)
+    _, before = plain.compose(torch.Generator().manual_seed(3), 16)
+    images1, after = walled.compose(torch.Generator().manual_seed(3), 16)
+    dropped = near = far = 0
+    for gt0, gt1 in zip(before, after):
+        assert len(gt1["boxes"]) <= len(gt0["boxes"])  # the wall is no instance
+        for i in range(len(gt0["boxes"])):
+            match = (gt1["t"] == gt0["t"][i]).all(1).nonzero()[:, 0]
+            behind = gt0["t"][i].norm() > WALL_DISTANCE
+            if not behind:  # in front of the wall: as without it
+                assert len(match) == 1
+                k = int(match[0])
+                assert torch.equal(gt1["boxes"][k], gt0["boxes"][i])
+                assert gt1["visib_fract"][k] == gt0["visib_fract"][i]
+                near += 1
+            elif gt0["boxes"][i, 2] <= SMALL // 2:  # behind the wall, wholly in the left half: hidden
+                assert len(match) == 0
+                dropped += 1
+            elif len(match):  # behind it and kept: only its part right of the wall is seen
+                k = int(match[0])
+                assert gt1["boxes"][k, 0] >= SMALL // 2
+                assert gt1["visib_fract"][k] <= gt0["visib_fract"][i] + 1e-6
+                assert gt1["visib_fract"][k] >= walled.config.min_visib_fract
+                far += 1
+    print("dropped, near, far", dropped, near, far)
+    assert dropped >= 1 and near >= 1 and far >= 1, (dropped, near, far)
+    left = images1[..., : SMALL // 2]
+    assert (left == WALL_COLOUR).float().mean() > 0.5  # the wall is seen, no background behind it
+
+
+def test_random_distractors_are_premultiplied_layers(composer):
+    layers = _small(composer).distractors(torch.Generator().manual_seed(4), 5)
+    rgb, alpha = layers[:, :3], layers[:, 3:]
+    assert layers.shape == (5, 4, SMALL, SMALL) and alpha.min() >= 0 and alpha.max() <= 1
+    assert (rgb <= alpha + 1e-6).all() and (rgb >= 0).all()
+    assert (alpha.flatten(1).amax(1) == 1).all()
+
+
+def test_randomized_batches_are_a_function_of_the_generator(composer):
+    composer_on = _small(composer, procedural_background_p=0.5, max_distractors=3)
+    first, gt_first = composer_on.compose(torch.Generator().manual_seed(5), 6)
+    again, gt_again = composer_on.compose(torch.Generator().manual_seed(5), 6)
+    assert torch.equal(first, again)
+    assert all(torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["t"], b["t"]) for a, b in zip(gt_first, gt_again))
+    assert not torch.equal(first, composer_on.compose(torch.Generator().manual_seed(6), 6)[0])
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("background_color_jitter", 1.0, "background_color_jitter must be in"),
+    ("procedural_background_p", 1.5, "procedural_background_p must be in"),
+    ("max_distractors", -1, "max_distractors must be >= 0"),
+    ("distractor_size", (0.4, 0.1), "distractor_size must be"),
+])
+def test_randomization_settings_are_checked(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        CompositionConfig(image_size=64, **{field: value})

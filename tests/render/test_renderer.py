@@ -329,3 +329,28 @@ def test_lmo_full_silhouette_boxes_match_bop_bbox_obj(lmo_scene):
     )
     assert len(ious) >= 100
     assert np.mean(ious) >= 0.9 and np.min(ious) >= 0.7
+
+
+def test_extra_lights_and_material_jitter_change_the_shading():
+    t, R = np.array([[0.0, 0.0, 0.4]]), np.eye(3)[None]
+    with Renderer({1: BOX}, W, H) as renderer:
+        base = renderer.render([1], R, t, K, light=LightSpec(ambient=0.1, intensity=1.0))
+        mask = base.masks_visib[0]
+        second = ((0.0, 0.0, 1.0), 2.0, (1.0, 0.2, 0.2))  # a red light from the camera
+        lit = renderer.render([1], R, t, K, light=LightSpec(ambient=0.1, intensity=1.0, extra=(second,)))
+        gain = lit.rgb[mask].mean(0) - base.rgb[mask].mean(0)
+        assert gain[0] > 0.05 and gain[0] > 3 * max(gain[1], gain[2], 1e-3)  # the red one adds mostly red
+        glossy = renderer.render([1], R, t, K, light=LightSpec(ambient=0.1, intensity=1.0, metallic=0.0,
+                                                                  roughness=0.2))
+        assert np.abs(glossy.rgb[mask] - base.rgb[mask]).mean() > 0.01
+        # the next render without them is the base render again (lights off, materials restored)
+        np.testing.assert_array_equal(renderer.render([1], R, t, K, light=LightSpec(ambient=0.1, intensity=1.0)).rgb,
+                                      base.rgb)
+    lights = [random_light(np.random.default_rng(s), max_lights=3, material_jitter=True) for s in range(30)]
+    assert {len(light.extra) for light in lights} == {0, 1, 2}
+    assert all(light.roughness is not None and 0.3 <= light.roughness <= 1 for light in lights)
+    single = random_light(np.random.default_rng(5))
+    assert single.extra == () and single.metallic is None
+    assert random_light(np.random.default_rng(5), max_lights=3).direction == single.direction  # same first draws
+    with pytest.raises(ValueError, match="extra lights"):
+        LightSpec(extra=(second,) * 4)

@@ -1,0 +1,63 @@
+# @package _global_
+# The 8 Occluded-LineMOD objects, from their models only, in under two hours on two CPU cores:
+#   python -m ssd6d.train +exp=lmo_cpu data.root=/path/to/bop/lmo
+# (the models/ of any BOP LM-O copy; no real image is used for training or to choose the checkpoint:
+# best.pt is chosen on held-out synthetic renders). ImageNet EfficientNet-Lite0, frozen, with two-layer
+# heads, at 256 px; batches composed from a level-2 view bank under randomized lights and materials, over
+# randomized backgrounds with distractors (conf/data/composed.yaml). Resumable: resume=<run dir>.
+# docs/lmo_cpu.md: the shipped checkpoint (ssd6d/assets/checkpoints/lmo.pt), its curves and real-frame scores.
+defaults:
+  - override /model: lite0
+  - override /optim: adam_cosine
+
+data:
+  root: ???
+  obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]   # ape, can, cat, driller, duck, eggbox, glue, holepuncher
+  val_images: 64
+  width: 640              # LM-O's Kinect (the dataset's camera.json K), resized to 256 x 256
+  height: 480
+  view_level: 1           # 25 views on the hemisphere; the refinement does the rest
+  inplane_min_deg: -45.0
+  inplane_max_deg: 45.0
+  inplane_step_deg: 15.0  # 7 bins
+  scene:
+    min_objects: 2
+    max_objects: 6        # LM-O scenes are cluttered
+    distance_range: [0.6, 1.5]   # a tabletop Kinect's range (BOP's LM-O test depths: 0.35-1.5 m)
+    min_visib_fract: 0.2
+    min_visib_pixels: 30
+  compose:
+    bank_view_level: 2    # 89 views: appearances between the label views are seen too
+    num_lights: 4
+    max_lights: 3
+    material_jitter: true
+
+model:
+  image_size: 256
+  trainable_stages: 0
+  head_channels: 128
+  scales: [0.06, 0.12, 0.2, 0.3, 0.45, 0.65, 0.85]   # LM-O objects are 15-70 px at 256: smaller first boxes
+
+torch_threads: 1
+
+optim:
+  optimizer:
+    lr: 1.0e-3
+
+train:
+  steps: 2600
+  batch_size: 8
+  num_workers: 1
+  log_every: 20
+  val_every: 500
+  checkpoint_every: 250
+  max_minutes: 110     # a cap: 2600 steps take ~95 min on two quiet cores
+
+test:
+  root: ${data.root}
+  split: test
+  refine: rgb
+  infer:
+    score_threshold: 0.3
+    top_k: 20
+    off_axis: true
