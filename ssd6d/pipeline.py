@@ -101,7 +101,9 @@ def test_checkpoint(checkpoint, dataset_root, out_dir, infer: dict, split: str =
     ``out_dir/results.csv``, ``out_dir/overlays/`` and the evaluation report ``out_dir/eval/``
     (``ssd6d.eval.report``, whose dict it returns)."""
     out_dir = Path(out_dir)
-    detector, _, models = build_detector(checkpoint, infer, dataset_root)
+    # the split's own models/ when it has them; else (e.g. a root with models_eval/ only) the checkpoint's
+    models_root = dataset_root if (Path(dataset_root) / "models").is_dir() else None
+    detector, _, models = build_detector(checkpoint, infer, models_root)
     frames = load_frames(dataset_root, split)
     estimates, renderer, _ = detect_frames(detector, models, frames, refine, out_dir / "overlays" if overlays else None)
     write_results_csv(out_dir / "results.csv", estimates)

@@ -39,7 +39,7 @@ def tiny_demo_run(base: Path) -> Path:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        run_demo([f"demo.run_dir={run_dir}", *TINY])
+        run_demo([f"demo.run_dir={run_dir}", *TINY, "demo.real_frames.checkpoint=null"])
     finally:
         torch.set_num_threads(threads)
     return run_dir

@@ -7,7 +7,7 @@ TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val
         "train.checkpoint_every=2", "train.progress=false", "data.val_images=2", "data.compose.crop_size=48",
         "data.compose.bank_view_level=0", "data.compose.workers=0",
         "data.compose.num_lights=1", "data.compose.cache_dir=null", "demo.test_images=2",
-        "demo.infer.score_threshold=0.0", "demo.infer.top_k=2"]
+        "demo.infer.score_threshold=0.0", "demo.infer.top_k=2", "demo.real_frames.refine=none"]
 
 
 def test_the_demo_defaults_fit_its_time_budget():
@@ -30,3 +30,9 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     assert (tmp_path / "eval" / "metrics.md").read_text() == report["markdown"]
     assert set(report["paper"]) <= set(DEMO_NAMES.values())
     assert (tmp_path / "eval" / "plots" / "f1_vs_threshold.png").is_file()
+    # then the shipped LM-O checkpoint on the three shipped real frames
+    real = tmp_path / "real_frames"
+    assert sorted(p.name for p in (real / "overlays").glob("*.png")) == [
+        "000002_000003.png", "000002_000008.png", "000002_000017.png"]
+    assert {e.im_id for e in read_results_csv(real / "results.csv")} <= {3, 8, 17}
+    assert report["real_frames"]["bop"]["targets_count"] > 0

@@ -19,7 +19,7 @@ from ssd6d.pipeline import build_detector, detect_image
 
 OBJ_IDS = [1, 5, 8]  # ape, can, driller
 LMO_K = [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]]  # 640 x 480
-CONFIG = dict(backbone="mobilenetv3_small_100", num_classes=3, num_views=25, num_inplanes=3, image_size=64)
+CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 3, "num_views": 25, "num_inplanes": 3, "image_size": 64}
 FRAMES = ("000003.png", "000008.png")
 
 
@@ -34,9 +34,9 @@ def setup(lmo_dir, tmp_path_factory):
     net = build_ssd6d(**CONFIG)
     with torch.no_grad():
         net.train()(torch.rand(2, 3, 64, 64))  # non-default BatchNorm statistics
-    meta = dict(obj_ids=OBJ_IDS, view_level=1, hemisphere=True, inplane_min_deg=-10.0, inplane_max_deg=10.0,
-                inplane_step_deg=10.0, image_size=64, K=LMO_K, width=640, height=480,
-                dataset_root=str(dataset))
+    meta = {"obj_ids": OBJ_IDS, "view_level": 1, "hemisphere": True, "inplane_min_deg": -10.0, "inplane_max_deg": 10.0,
+                "inplane_step_deg": 10.0, "image_size": 64, "K": LMO_K, "width": 640, "height": 480,
+                "dataset_root": str(dataset)}
     checkpoint = save_checkpoint(folder / "best.pt", net.eval(), CONFIG, meta,
                                  objects=load_models(dataset, obj_ids=OBJ_IDS))
     old = read_checkpoint(checkpoint)
@@ -89,7 +89,7 @@ def test_the_shipped_name_runs_the_fp16_export_with_the_same_detections(setup, s
         assert b.score == pytest.approx(a.score, abs=2e-3)
         np.testing.assert_allclose(b.t, a.t, rtol=0.02)
     # boxes: every one of the fp32 top 5 is among the fp16 top 10, same class, within half a pixel
-    infer = dict(score_threshold=0.0, top_k=10, cache_dir=str(setup[0] / "cache"))
+    infer = {"score_threshold": 0.0, "top_k": 10, "cache_dir": str(setup[0] / "cache")}
     rgb = cv2.cvtColor(cv2.imread(str(images / FRAMES[0])), cv2.COLOR_BGR2RGB)
     (d32, meta, _), (d16, meta16, _) = build_detector(checkpoint, infer), build_detector("lmo", infer)
     assert meta16["names"] == {1: "ape", 5: "can", 8: "driller"} and meta16["K"] == meta["K"] == LMO_K

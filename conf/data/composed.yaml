@@ -11,8 +11,14 @@ compose:
   bank_distances: null     # metres; null = one, the geometric mean of scene.distance_range (the rest is a scale)
   crop_size: 128           # pixels of each bank render (the object's bounding sphere fills it)
   num_lights: 4            # random lightings rendered per view
+  max_lights: 1            # directional lights in each lighting: 1..max_lights (up to 4), random colours
+  material_jitter: false   # a random glossiness (metallic, roughness) per lighting
   cache_dir: ~/.cache/ssd6d  # banks are cached by a hash of the meshes and these settings; null = no cache
   workers: 2               # spawn-started processes rendering the bank (0 = in this process)
   instance_gain_jitter: 0.3  # each object's colours times a gain in [0.7, 1.3] (light varies per object)
+  background_color_jitter: 0.3  # each background's gain and contrast in [0.7, 1.3], a tint of a third of that
+  procedural_background_p: 0.3  # share of backgrounds (and distractor fills) that are procedural textures
+  max_distractors: 3       # unlabelled textured shapes per image (0..3) at random depths: they occlude
+  distractor_size: [0.1, 0.4]  # a distractor's diameter, fraction of the image side
   max_backgrounds: 256     # photos held on the device (a random choice of a larger folder)
   prefetch: true           # compose the next batch in a background thread during the training step

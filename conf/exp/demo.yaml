@@ -25,6 +25,15 @@ data:
   compose:
     bank_view_level: 2
     num_lights: 2
+    # its test scenes are synthetic renders: none of the real-photo randomization (+exp=lmo_cpu has it)
+    background_color_jitter: 0.0
+    procedural_background_p: 0.0
+    max_distractors: 0
+
+augment:
+  gamma_p: 0.0
+  motion_blur_p: 0.0
+  jpeg_p: 0.0
 
 model:
   image_size: 128

@@ -27,14 +27,14 @@ from ssd6d.model.checkpoint import (
 )
 
 OBJ_IDS = [1, 11]  # ape, glue (symmetric) of the demo models shipped in the package
-MODEL_CONFIG = dict(backbone="mobilenetv3_small_100", num_classes=2, num_views=5, num_inplanes=3,
-                    image_size=64)
+MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3,
+                    "image_size": 64}
 
 
 def meta(root):
-    return dict(obj_ids=OBJ_IDS, view_level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0,
-                inplane_step_deg=30.0, image_size=64, K=[[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]],
-                width=640, height=480, dataset_root=str(root))
+    return {"obj_ids": OBJ_IDS, "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
+                "inplane_step_deg": 30.0, "image_size": 64, "K": [[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]],
+                "width": 640, "height": 480, "dataset_root": str(root)}
 
 
 @pytest.fixture(scope="module")

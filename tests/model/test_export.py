@@ -19,14 +19,14 @@ from ssd6d.model.checkpoint import (
 from ssd6d.model.export import main
 
 OBJ_IDS = [1, 9]
-MODEL_CONFIG = dict(backbone="mobilenetv3_small_100", num_classes=2, num_views=5, num_inplanes=3,
-                    image_size=64)
+MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3,
+                    "image_size": 64}
 
 
 def meta(root):
-    return dict(obj_ids=OBJ_IDS, view_level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0,
-                inplane_step_deg=30.0, image_size=64, K=[[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]],
-                width=640, height=480, dataset_root=str(root))
+    return {"obj_ids": OBJ_IDS, "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
+                "inplane_step_deg": 30.0, "image_size": 64, "K": [[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]],
+                "width": 640, "height": 480, "dataset_root": str(root)}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def trained(tmp_path_factory):
     optimizer.step()
     net.eval()
     path = save_checkpoint(folder / "best.pt", net, MODEL_CONFIG, meta(root), optimizer, step=5,
-                           extra=dict(best=0.25), objects=load_models(root, obj_ids=OBJ_IDS))
+                           extra={"best": 0.25}, objects=load_models(root, obj_ids=OBJ_IDS))
     return path, net, root
 
 
@@ -51,7 +51,7 @@ def test_fp16_export_drops_training_state_and_gives_the_same_outputs(trained, tm
     out = export_checkpoint(path, tmp_path / "ship.pt", fp16=True)
     source, shipped = read_checkpoint(path), read_checkpoint(out)
     assert shipped["optimizer"] is None and shipped["scheduler"] is None
-    assert shipped["meta"] == source["meta"] and shipped["step"] == 5 and shipped["extra"] == dict(best=0.25)
+    assert shipped["meta"] == source["meta"] and shipped["step"] == 5 and shipped["extra"] == {"best": 0.25}
     floating = [v for v in shipped["state_dict"].values() if v.is_floating_point()]
     assert floating and all(v.dtype == torch.float16 for v in floating)
     assert out.stat().st_size < 0.6 * path.stat().st_size
