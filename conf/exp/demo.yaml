@@ -72,7 +72,7 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
     cache_dir: null
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
-    refine: rgb
+    refine: none         # rgb: about 100 s a frame on two cores today (the refinement-speed issue)
     infer:
       score_threshold: 0.3
       top_k: 20
