@@ -9,6 +9,7 @@ import pytest
 import torch
 import trimesh
 
+from model.tiny_checkpoint import MODEL_CONFIG, tiny_meta
 from ssd6d.assets import LMO_DEMO_ROOT
 from ssd6d.data.bop import load_models
 from ssd6d.model import checkpoint as ckpt
@@ -27,14 +28,10 @@ from ssd6d.model.checkpoint import (
 )
 
 OBJ_IDS = [1, 11]  # ape, glue (symmetric) of the demo models shipped in the package
-MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3,
-                    "image_size": 64}
 
 
 def meta(root):
-    return {"obj_ids": OBJ_IDS, "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
-                "inplane_step_deg": 30.0, "image_size": 64, "K": [[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]],
-                "width": 640, "height": 480, "dataset_root": str(root)}
+    return tiny_meta(OBJ_IDS, root)
 
 
 @pytest.fixture(scope="module")

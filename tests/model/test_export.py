@@ -6,6 +6,7 @@ import shutil
 import pytest
 import torch
 
+from model.tiny_checkpoint import MODEL_CONFIG, tiny_meta
 from ssd6d.assets import LMO_DEMO_ROOT
 from ssd6d.data.bop import load_models
 from ssd6d.model.checkpoint import (
@@ -19,14 +20,10 @@ from ssd6d.model.checkpoint import (
 from ssd6d.model.export import main
 
 OBJ_IDS = [1, 9]
-MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3,
-                    "image_size": 64}
 
 
 def meta(root):
-    return {"obj_ids": OBJ_IDS, "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
-                "inplane_step_deg": 30.0, "image_size": 64, "K": [[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]],
-                "width": 640, "height": 480, "dataset_root": str(root)}
+    return tiny_meta(OBJ_IDS, root)
 
 
 @pytest.fixture(scope="module")
