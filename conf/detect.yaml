@@ -14,7 +14,9 @@ dataset_root: null       # BOP dataset with the object meshes; null = the meshes
                          # (older checkpoints without them: the checkpoint's dataset_root)
 models_subdir: models
 scene_id: 0              # written to the results CSV; im_id is the image's numeric name, else its index
-device: cpu
+device: cpu              # cpu, cuda, cuda:1, or auto (the GPU when there is one)
+on_error: skip           # skip: report a failing image and go on (a count at the end); stop: end the run.
+                         # Either way results.csv holds the images done
 refine: none             # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
 depth: null              # a folder of BOP depth PNGs named like the images (for refine=rgbd)
 depth_scale: 1.0         # depth PNG value * depth_scale = millimetres (BOP's scene_camera depth_scale)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -27,6 +29,9 @@ from ssd6d.refine import REFINE_MODES
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+ON_ERROR = ("skip", "stop")
+# Scaling K by other factors in x and y than this apart changes the pixels' aspect: worth a warning.
+ANISOTROPY_TOLERANCE = 0.01
 
 
 def image_paths(path: Path) -> list[Path]:
@@ -72,7 +77,13 @@ def intrinsics_for(
         raise ValueError(
             f"intrinsics {source} are for {k_width} x {k_height} images, but the image is {width} x {height}"
         )
-    return K * np.array([[width / k_width], [height / k_height], [1.0]])
+    sx, sy = width / k_width, height / k_height
+    if abs(sx / sy - 1.0) > ANISOTROPY_TOLERANCE:
+        warnings.warn(
+            f"intrinsics {source} are for {k_width} x {k_height} images; scaled to {width} x {height} by "
+            f"{sx:.3g} in x and {sy:.3g} in y, which only holds if the images were resized that way "
+            "(else give intrinsics=<camera.json> of this camera)", stacklevel=2)
+    return K * np.array([[sx], [sy], [1.0]])
 
 
 def image_id(path: Path, index: int) -> int:
@@ -100,53 +111,73 @@ def detection_summary(detections, meta: dict, shown: int = 5) -> str:
 
 
 def detect(cfg: DictConfig) -> Path:
-    """Run the detector of ``cfg`` (conf/detect.yaml) over its input; returns the results CSV path."""
+    """Run the detector of ``cfg`` (conf/detect.yaml) over its input; returns the results CSV path.
+
+    A failing image is reported and skipped (``on_error=skip``) or ends the run (``stop``); either way
+    ``results.csv`` holds the estimates of every image done."""
+    if cfg.refine not in REFINE_MODES:
+        raise ValueError(f"refine must be one of {REFINE_MODES}, got {cfg.refine!r}")
+    if cfg.refine == "rgbd" and not cfg.depth:
+        raise ValueError("refine=rgbd needs depth=<folder of depth PNGs named like the images>")
+    if cfg.on_error not in ON_ERROR:
+        raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
     detector, meta, models = build_detector(
         resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path(".")),
         OmegaConf.to_container(cfg.infer, resolve=True),
         to_absolute_path(cfg.dataset_root) if cfg.dataset_root else None, cfg.models_subdir, cfg.device,
     )
     if cfg.intrinsics:
-        K_source = to_absolute_path(cfg.intrinsics)
-        K_given, *K_size = camera_intrinsics(Path(K_source))
+        source = to_absolute_path(cfg.intrinsics)
+        K, *size = camera_intrinsics(Path(source))
     else:
-        K_source, K_given, K_size = (
-            "of the checkpoint",
-            np.asarray(meta["K"], float),
-            (meta["width"], meta["height"]),
-        )
+        source, K, size = "of the checkpoint", np.asarray(meta["K"], float), (meta["width"], meta["height"])
+    intrinsics = partial(intrinsics_for, K=K, size=tuple(size), source=source, scale=not cfg.intrinsics)
 
-    if cfg.refine not in REFINE_MODES:
-        raise ValueError(f"refine must be one of {REFINE_MODES}, got {cfg.refine!r}")
-    if cfg.refine == "rgbd" and not cfg.depth:
-        raise ValueError("refine=rgbd needs depth=<folder of depth PNGs named like the images>")
     out_dir = Path(to_absolute_path(cfg.out_dir))
-    renderer = None
-    estimates = []
-    for index, path in enumerate(image_paths(Path(to_absolute_path(cfg.input)))):
-        rgb = read_rgb(path)
-        height, width = rgb.shape[:2]
-        K = intrinsics_for((width, height), K_given, tuple(K_size), K_source, scale=not cfg.intrinsics)
-        depth = None
-        if cfg.depth:
-            depth = read_depth(Path(to_absolute_path(cfg.depth)) / f"{path.stem}.png", cfg.depth_scale, (width, height))
-        if cfg.refine != "none":
-            renderer = renderer_for(renderer, models, width, height)
-        start = time.perf_counter()
-        detections = detect_image(detector, rgb, K, cfg.refine, renderer, depth)
-        seconds = time.perf_counter() - start
-        estimates += detections.to_pose_estimates(cfg.scene_id, image_id(path, index), seconds)
-        summary = detection_summary(detections, meta)
-        print(f"{path.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms{summary}")
-        if cfg.overlays:
-            if cfg.render_outlines:
-                renderer = renderer_for(renderer, models, width, height)
-            picture = draw_detections(rgb, detections, K, models, renderer)
-            write_png(out_dir / "overlays" / f"{path.stem}.png", picture)
-    csv_path = out_dir / "results.csv"
-    write_results_csv(csv_path, estimates)
-    print(f"{len(estimates)} pose estimates: {csv_path}")
+    paths = image_paths(Path(to_absolute_path(cfg.input)))
+    renderer, estimates, failed = None, [], []
+    try:
+        for index, path in enumerate(paths):
+            try:
+                image_estimates, renderer = detect_one(cfg, detector, meta, models, path, index, intrinsics,
+                                                       renderer, out_dir)
+                estimates += image_estimates
+            except Exception as err:  # one bad image must not cost the others their results
+                if cfg.on_error == "stop":
+                    raise
+                failed.append((path.name, err))
+                print(f"{path.name}: skipped ({type(err).__name__}: {err})")
+    finally:  # also when a run stops: the images done keep their results
+        csv_path = out_dir / "results.csv"
+        write_results_csv(csv_path, estimates)
+        print(f"{len(estimates)} pose estimates of {len(paths) - len(failed)} image(s): {csv_path}")
+    if failed:
+        print(f"{len(failed)} of {len(paths)} image(s) skipped (on_error=skip): {', '.join(n for n, _ in failed)}")
+        if len(failed) == len(paths):
+            name, err = failed[0]
+            raise RuntimeError(f"every image of {cfg.input} failed; the first, {name}: {err}") from err
     return csv_path
+
+
+def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, renderer, out_dir: Path):
+    """Detect in one image and write its overlay. Returns its pose estimates and the (maybe new) renderer."""
+    rgb = read_rgb(path)
+    height, width = rgb.shape[:2]
+    K = intrinsics((width, height))
+    depth = None
+    if cfg.depth:
+        depth = read_depth(Path(to_absolute_path(cfg.depth)) / f"{path.stem}.png", cfg.depth_scale, (width, height))
+    if cfg.refine != "none":
+        renderer = renderer_for(renderer, models, width, height)
+    start = time.perf_counter()
+    detections = detect_image(detector, rgb, K, cfg.refine, renderer, depth)
+    seconds = time.perf_counter() - start
+    print(f"{path.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms{detection_summary(detections, meta)}")
+    if cfg.overlays:
+        if cfg.render_outlines:
+            renderer = renderer_for(renderer, models, width, height)
+        write_png(out_dir / "overlays" / f"{path.stem}.png", draw_detections(rgb, detections, K, models, renderer))
+    return detections.to_pose_estimates(cfg.scene_id, image_id(path, index), seconds), renderer
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="detect")

@@ -32,6 +32,7 @@ from ssd6d.model.checkpoint import (
     resolve_checkpoint,
 )
 from ssd6d.refine import refine_and_select
+from ssd6d.training.distributed import resolve_device
 
 
 def build_detector(checkpoint, infer: dict, dataset_root=None, models_subdir: str = "models", device: str = "cpu"):
@@ -40,6 +41,7 @@ def build_detector(checkpoint, infer: dict, dataset_root=None, models_subdir: st
     when given, else from the checkpoint itself, else (a checkpoint without objects) from its training
     dataset (``models_for_checkpoint``). Returns (detector, meta, models); meta gains ``names``
     ``{obj_id: name}``."""
+    device = resolve_device(device)  # before reading: a missing GPU is named as such, not as a bad file
     path = resolve_checkpoint(checkpoint)
     payload = read_checkpoint(path, map_location=device)
     model = model_from_checkpoint(payload, device, str(path))

@@ -1,6 +1,7 @@
 """python -m ssd6d.detect with a tiny untrained checkpoint: CSV + overlays, forced / no detections, bad input."""
 
 import json
+import warnings
 
 import cv2
 import numpy as np
@@ -99,7 +100,7 @@ def test_intrinsics_file_must_match_the_image_size(setup, tmp_path):
         json.dumps({"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480})
     )
     with pytest.raises(ValueError, match="640 x 480 images, but the image is 320 x 240"):
-        run(setup, tmp_path, f"intrinsics={camera}", "overlays=false")
+        run(setup, tmp_path, f"intrinsics={camera}", "overlays=false", "on_error=stop")
     camera.write_text(json.dumps({"fx": 500.0}))
     with pytest.raises(ValueError, match="camera.json"):
         run(setup, tmp_path, f"intrinsics={camera}", "overlays=false")
@@ -109,6 +110,8 @@ def test_unreadable_image_is_named(setup, tmp_path):
     broken = tmp_path / "broken.png"
     broken.write_bytes(b"not a png")
     with pytest.raises(ValueError, match="broken.png: not a readable image"):
+        run(setup, tmp_path / "out", f"input={broken}", "on_error=stop")
+    with pytest.raises(RuntimeError, match="every image of .*broken.png failed"):
         run(setup, tmp_path / "out", f"input={broken}")
     with pytest.raises(FileNotFoundError, match="neither an image file nor a folder"):
         run(setup, tmp_path / "out", f"input={tmp_path / 'missing.png'}")
@@ -137,4 +140,63 @@ def test_rgbd_refinement_needs_and_reads_depth(setup, tmp_path):
     assert len(refined) == 2 and all(np.isfinite(e.t).all() for e in refined)
     cv2.imwrite(str(depth_dir / "frame.png"), np.zeros((10, 10), np.uint16))
     with pytest.raises(ValueError, match="frame.png: depth is 10 x 10, the image 320 x 240"):
-        run(setup, tmp_path / "bad", "refine=rgbd", f"depth={depth_dir}", "overlays=false")
+        run(setup, tmp_path / "bad", "refine=rgbd", f"depth={depth_dir}", "overlays=false", "on_error=stop")
+
+
+@pytest.fixture
+def folder_with_a_corrupt_image(setup, tmp_path):
+    """The two good images of ``setup`` around a corrupt one (sorted: 000003.png, 000005.png, frame.jpg)."""
+    _, _, images = setup
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for name in ("000003.png", "frame.jpg"):
+        (folder / name).write_bytes((images / name).read_bytes())
+    (folder / "000005.png").write_bytes(b"\x89PNG truncated")
+    return folder
+
+
+def test_a_corrupt_image_is_skipped_and_the_others_keep_their_results(setup, folder_with_a_corrupt_image,
+                                                                      tmp_path, capsys):
+    csv = run(setup, tmp_path / "out", f"input={folder_with_a_corrupt_image}", "infer.score_threshold=0.0",
+              "infer.top_k=2", "overlays=false")
+    assert sorted({e.im_id for e in read_results_csv(csv)}) == [2, 3]  # frame.jpg is image 2 by its index
+    printed = capsys.readouterr().out
+    assert "000005.png: skipped (ValueError: " in printed
+    assert "1 of 3 image(s) skipped (on_error=skip): 000005.png" in printed
+
+
+def test_on_error_stop_ends_the_run_but_writes_the_results_of_the_images_done(setup, folder_with_a_corrupt_image,
+                                                                              tmp_path):
+    with pytest.raises(ValueError, match="000005.png: not a readable image"):
+        run(setup, tmp_path / "out", f"input={folder_with_a_corrupt_image}", "infer.score_threshold=0.0",
+            "infer.top_k=2", "overlays=false", "on_error=stop")
+    assert {e.im_id for e in read_results_csv(tmp_path / "out" / "results.csv")} == {3}
+    with pytest.raises(ValueError, match="on_error must be one of"):
+        run(setup, tmp_path / "out", "on_error=ignore")
+
+
+def test_intrinsics_scaled_by_other_factors_in_x_and_y_are_warned_about(setup, tmp_path):
+    square, wide = tmp_path / "square", tmp_path / "wide"
+    for folder, size in ((square, (320, 320)), (wide, (640, 480))):
+        folder.mkdir()
+        cv2.imwrite(str(folder / "1.png"), np.zeros((size[1], size[0], 3), np.uint8))
+    with pytest.warns(UserWarning, match=r"320 x 240 images; scaled to 320 x 320 by 1 in x and 1.33 in y"):
+        run(setup, tmp_path / "out", f"input={square}", "overlays=false")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same aspect (x 2 in both): no warning
+        run(setup, tmp_path / "out", f"input={wide}", "overlays=false")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_a_missing_gpu_is_named_as_such(setup, tmp_path):
+    with pytest.raises(ValueError, match="device='cuda' but no CUDA GPU is available"):
+        run(setup, tmp_path, "device=cuda")
+
+
+def test_a_run_folder_given_as_checkpoint_is_named_a_folder(setup, tmp_path):
+    _, checkpoint, _ = setup
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "checkpoints" / "best.pt").write_bytes(checkpoint.read_bytes())
+    with pytest.raises(IsADirectoryError, match=r"run is a folder, not a checkpoint file; it holds .*best.pt"):
+        run(setup, tmp_path / "out", f"checkpoint={run_dir}")

@@ -46,6 +46,7 @@ class BackgroundPool:
 
     def __init__(self, folder: str | Path | None = None, scale_range: tuple[float, float] = (1.0, 2.0)):
         self.scale_range = scale_range
+        self.folder = Path(folder).resolve() if folder is not None else None
         if folder is None:
             self._images: list[np.ndarray] | None = skimage_photos()
             self._paths: list[Path] = []
@@ -60,6 +61,11 @@ class BackgroundPool:
 
     def __len__(self) -> int:
         return len(self._images) if self._images is not None else len(self._paths)
+
+    def description(self) -> dict:
+        """What the samples depend on, for a resumable writer to compare: the source, its size, the scales."""
+        source = str(self.folder) if self.folder is not None else "scikit-image"
+        return {"source": source, "images": len(self), "scale_range": list(self.scale_range)}
 
     def photo(self, index: int) -> np.ndarray:
         """Photo ``index`` as (H, W, 3) uint8 RGB."""

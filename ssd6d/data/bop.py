@@ -41,6 +41,9 @@ _RGB_EXTENSIONS = (".png", ".jpg", ".jpeg")
 # A BOP object is between a millimetre and 100 m across; a diameter outside means wrong units.
 _PLAUSIBLE_DIAMETER_MM = (1.0, 1e5)
 _EXTENT_TOLERANCE = 0.1  # relative mismatch allowed between a mesh's extent and models_info's size
+# How far a results CSV's R may be from a rotation: max |R^T R - I| and |det R - 1|. BOP files round R
+# (LM-O's own ground truth reaches 0.002); a scaled matrix, a reflection or a typo is far above.
+ROTATION_TOLERANCE = 0.01
 
 
 class BopFormatError(ValueError):
@@ -719,6 +722,15 @@ def read_results_csv(path: str | Path) -> list[PoseEstimate]:
     return [_parse_result_row(row, f"{path}: line {n}") for n, row in enumerate(rows[1:], start=2) if row]
 
 
+def check_rotation(R: np.ndarray, where: str, tolerance: float = ROTATION_TOLERANCE) -> None:
+    """BopFormatError unless ``R`` (3, 3) is orthonormal with det +1 within ``tolerance``."""
+    orthonormality = float(np.abs(R.T @ R - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if orthonormality > tolerance or abs(det - 1.0) > tolerance:
+        kind = "a reflection (det < 0)" if det < 0 else f"max |R^T R - I| = {orthonormality:.3g}, det = {det:.3g}"
+        raise BopFormatError(f"{where} is not a rotation matrix: {kind} (tolerance {tolerance})")
+
+
 def _parse_result_row(row: list[str], where: str) -> PoseEstimate:
     if len(row) != len(_CSV_HEADER):
         raise BopFormatError(f"{where}: {len(row)} columns, expected {len(_CSV_HEADER)}")
@@ -731,4 +743,9 @@ def _parse_result_row(row: list[str], where: str) -> PoseEstimate:
         raise BopFormatError(f"{where}: {err}") from err
     if R.size != 9 or t.size != 3:
         raise BopFormatError(f"{where}: 'R' has {R.size} values and 't' {t.size}, expected 9 and 3")
-    return PoseEstimate(scene_id, im_id, obj_id, score, R.reshape(3, 3), t / MM_PER_M, time)
+    for name, values in (("score", score), ("R", R), ("t", t), ("time", time)):
+        if not np.isfinite(values).all():
+            raise BopFormatError(f"{where}: '{name}' must be finite, got {row[_CSV_HEADER.index(name)]!r}")
+    R = R.reshape(3, 3)
+    check_rotation(R, f"{where}: 'R'")
+    return PoseEstimate(scene_id, im_id, obj_id, score, R, t / MM_PER_M, time)

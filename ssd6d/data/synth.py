@@ -16,6 +16,7 @@ never need to coordinate. Conventions as in ``ssd6d``: metres, ``x_cam = R @ x_m
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing
 import os
@@ -155,9 +156,26 @@ class SceneGenerator:
         self.config = config
         self.backgrounds = backgrounds if backgrounds is not None else BackgroundPool()
         self.K = np.asarray(K if K is not None else scaled_kinect_K(config.width, config.height), float)
+        self._check_objects_can_be_visible()
         self._renderer = None
         self._renderer_pid = None
         self._surface_samples: dict[int, np.ndarray] = {}
+
+    def _check_objects_can_be_visible(self) -> None:
+        """ValueError when no instance could ever keep ``min_visib_pixels``: every scene would come out empty.
+        Bound: the largest object at the nearest distance covers at most a square of its projected diameter."""
+        cfg = self.config
+        diameter = max(m.diameter for m in self.models.values())
+        nearest = cfg.distance_range[0]
+        side = diameter * float(self.K[[0, 1], [0, 1]].max()) / max(nearest - diameter / 2, 1e-6)
+        bound = min(cfg.width * cfg.height, side**2)
+        if bound < cfg.min_visib_pixels:
+            raise ValueError(
+                f"scenes of {cfg.width} x {cfg.height} pixels cannot show any object: the largest one "
+                f"({diameter * 1000:.0f} mm) covers at most {bound:.0f} pixels at the nearest distance {nearest} m, "
+                f"fewer than min_visib_pixels={cfg.min_visib_pixels}; use larger images, nearer objects or a "
+                "smaller min_visib_pixels"
+            )
 
     @property
     def renderer(self):
@@ -264,15 +282,38 @@ def _generate_in_worker(job: tuple[int, int]) -> tuple[int, SynthScene]:
     return index, _worker_generator.generate(seed, index)
 
 
+def model_fingerprints(models: dict[int, ObjectModel]) -> dict[str, str]:
+    """``{obj_id: sha1 of the mesh's vertices, faces and colours}``: another mesh under the same id changes it."""
+    fingerprints = {}
+    for obj_id, model in sorted(models.items()):
+        digest = hashlib.sha1()
+        for array in (model.mesh.vertices, model.mesh.faces, getattr(model.mesh.visual, "vertex_colors", None)):
+            if array is not None:
+                digest.update(np.ascontiguousarray(array).tobytes())
+        fingerprints[str(obj_id)] = digest.hexdigest()
+    return fingerprints
+
+
+def _manifest_differences(existing: dict, manifest: dict, prefix: str = "") -> list[str]:
+    """``"key: old there, new now"`` for every differing key, nested dicts by their dotted keys."""
+    out = []
+    for key in sorted(set(existing) | set(manifest)):
+        old, new = existing.get(key, "not recorded"), manifest.get(key, "not given")
+        if isinstance(old, dict) and isinstance(new, dict):
+            out += _manifest_differences(old, new, f"{prefix}{key}.")
+        elif old != new:
+            out.append(f"{prefix}{key}: {old} there, {new} now")
+    return out
+
+
 def _check_manifest(root: Path, manifest: dict) -> None:
     path = root / MANIFEST
     if path.is_file():
-        existing = json.loads(path.read_text())
-        if existing != manifest:
-            changed = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))
+        differences = _manifest_differences(json.loads(path.read_text()), manifest)
+        if differences:
             raise ValueError(
-                f"{root} holds a synthetic dataset made with other arguments ({', '.join(changed)} differ);"
-                " resume with the same arguments or write to a new folder"
+                f"{root} holds a synthetic dataset made with other arguments ({'; '.join(differences)}); resume "
+                "with the same arguments or write to a new folder"
             )
     else:
         write_atomic(path, json.dumps(manifest, indent=1).encode())
@@ -301,13 +342,19 @@ def write_synthetic_dataset(
 
     from ssd6d.data.bop import SceneWriter, write_models
 
+    if num_images < 1 or images_per_scene < 1 or workers < 0:
+        raise ValueError(f"need num_images >= 1, images_per_scene >= 1 and workers >= 0, got {num_images}, "
+                         f"{images_per_scene}, {workers}")
     root = Path(root)
-    manifest = {
+    manifest = {  # everything the written files depend on (not workers, flush_every, progress)
         "seed": seed,
         "num_images": num_images,
         "images_per_scene": images_per_scene,
         "split": split,
+        "with_depth": with_depth,
         "obj_ids": generator.obj_ids,
+        "models": model_fingerprints(generator.models),
+        "backgrounds": generator.backgrounds.description(),
         "scene_config": asdict(generator.config),
         "pose_sampling": POSE_SAMPLING,
         "K": generator.K.tolist(),

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ssd6d.data.bop import load_frames, load_models, load_targets, read_results_csv
+from ssd6d.data.bop import MM_PER_M, load_frames, load_models, load_targets, read_results_csv
 from ssd6d.eval.bop import evaluate_bop
 from ssd6d.eval.detection import f1_sweep, match_detections_to_gt, precision_recall_curve
 from ssd6d.eval.plots import (
@@ -60,13 +60,37 @@ ACCEPT_IOU = 0.5
 
 
 def check_estimates_in_dataset(estimates, frames, models, results_csv) -> None:
-    """ValueError naming the first results row whose image or object the dataset does not have."""
+    """ValueError naming the first results row whose image or object the dataset does not have, or the
+    file when its translations are not at the ground truth's depths (``check_depth_units``)."""
     images = {(f.scene_id, f.im_id) for f in frames}
     for line, e in enumerate(estimates, start=2):  # line 1 is the header
         if (e.scene_id, e.im_id) not in images:
             raise ValueError(f"{results_csv}: line {line}: image (scene {e.scene_id}, im {e.im_id}) is not in the dataset")
         if e.obj_id not in models:
             raise ValueError(f"{results_csv}: line {line}: object {e.obj_id} is not a model of the dataset {sorted(models)}")
+    check_depth_units(estimates, frames, results_csv)
+
+
+DEPTH_RANGE_FACTOR = 10.0  # how far outside the ground truth's depth range the typical estimate may lie
+
+
+def check_depth_units(estimates, frames, results_csv) -> None:
+    """ValueError with a unit hint when the median estimate depth is more than ``DEPTH_RANGE_FACTOR`` outside
+    the ground truth's depth range: a file in metres (or in micrometres) would score 0 everywhere, silently.
+    Single wild estimates are legitimate (a wrong pose) and pass."""
+    gt_depths = [g.t[2] for f in frames for g in f.instances]
+    if not estimates or not gt_depths:
+        return
+    low, high = min(gt_depths), max(gt_depths)
+    depth = float(np.median([abs(e.t[2]) for e in estimates]))
+    if low / DEPTH_RANGE_FACTOR <= depth <= high * DEPTH_RANGE_FACTOR:
+        return
+    ratio = np.sqrt(low * high) / max(depth, 1e-12)
+    unit = "metres" if 300 < ratio < 3000 else "another unit"
+    hint = (f"t is about {ratio:.3g}x too small (written in {unit}?)" if ratio > 1
+            else f"t is about {1 / ratio:.3g}x too large")
+    raise ValueError(f"{results_csv}: the median estimate depth is {depth * MM_PER_M:.4g} mm, but the ground truth "
+                     f"lies at {low * MM_PER_M:.4g}-{high * MM_PER_M:.4g} mm: {hint}; BOP results hold t in millimetres")
 
 
 def _stack(items, field: str, shape: tuple) -> np.ndarray:

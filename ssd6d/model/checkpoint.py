@@ -346,12 +346,21 @@ def _write(path: str | Path, payload: dict) -> Path:
     return path
 
 
+def check_checkpoint_file(path: Path) -> None:
+    """FileNotFoundError unless ``path`` is a file; a folder is named as one, with the run's checkpoints in it."""
+    if path.is_dir():
+        inside = sorted(str(p) for p in path.glob("checkpoints/*.pt")) or sorted(str(p) for p in path.glob("*.pt"))
+        hint = f"; it holds {', '.join(inside)}" if inside else ""
+        raise IsADirectoryError(f"checkpoint {path} is a folder, not a checkpoint file{hint}")
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+
+
 def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
     """The raw checkpoint dict (see the module docstring), validated; a version 1 file reads with
     ``objects`` None. Raises FileNotFoundError or ValueError."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    check_checkpoint_file(path)
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # truncated file, not a torch file, foreign pickle
@@ -407,7 +416,8 @@ def resolve_checkpoint(name_or_path: str | Path, base_dir: str | Path | None = N
     """The checkpoint file meant by ``name_or_path``: an existing file (relative paths from ``base_dir``,
     default the working directory) as it is, else the shipped checkpoint of that name (``shipped_checkpoints``
     of ``folder``). Raises FileNotFoundError for a missing path (a value with a folder separator or a
-    suffix) and ValueError for an unknown name, both listing the names that are shipped."""
+    suffix) and ValueError for an unknown name, both listing the names that are shipped, and
+    IsADirectoryError for a folder."""
     text = str(name_or_path)
     path = Path(text).expanduser()
     if not path.is_absolute() and base_dir is not None:
@@ -417,6 +427,8 @@ def resolve_checkpoint(name_or_path: str | Path, base_dir: str | Path | None = N
     shipped = shipped_checkpoints(folder)
     if text in shipped:
         return shipped[text]
+    if path.is_dir():
+        check_checkpoint_file(path)
     folder = Path(SHIPPED_CHECKPOINT_DIR if folder is None else folder)
     names = ", ".join(sorted(shipped)) or f"none ({folder} holds no .pt file)"
     if "/" in text or os.sep in text or Path(text).suffix:

@@ -2,6 +2,7 @@
 
 import json
 import multiprocessing
+import re
 import subprocess
 import sys
 import textwrap
@@ -12,8 +13,10 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from PIL import Image
 from torch.utils.data import DataLoader
 
+from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_frames, load_models, object_model_from_mesh
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, collate_detection
 from ssd6d.data.synth import (
@@ -149,8 +152,50 @@ def test_written_dataset_reads_back_exactly(generator, tmp_path):
 
 def test_rerun_with_other_arguments_is_refused(generator, tmp_path):
     write_synthetic_dataset(tmp_path, generator, num_images=1, seed=0, progress=False)
-    with pytest.raises(ValueError, match="seed"):
+    with pytest.raises(ValueError, match="seed: 0 there, 5 now"):
         write_synthetic_dataset(tmp_path, generator, num_images=1, seed=5, progress=False)
+
+
+def photo_folder(folder: Path) -> Path:
+    folder.mkdir()
+    Image.fromarray(np.full((64, 64, 3), 128, np.uint8)).save(folder / "grey.png")
+    return folder
+
+
+@pytest.mark.parametrize("change", ["with_depth", "backgrounds", "mesh", "scene_config"])
+def test_resume_with_anything_that_shapes_the_files_changed_is_refused(tmp_path, change):
+    """Every argument the written images depend on is in the manifest: a resumed run with another one would
+    leave a folder that mixes both (e.g. depth for some frames only)."""
+    models, config, backgrounds, with_depth = toy_models(), CONFIG, None, True
+    write_synthetic_dataset(tmp_path / "out", SceneGenerator(models, config), 1, progress=False)
+    if change == "with_depth":
+        with_depth, expected = False, "with_depth: True there, False now"
+    elif change == "backgrounds":
+        backgrounds, expected = BackgroundPool(photo_folder(tmp_path / "photos")), "backgrounds.source: scikit-image there"
+    elif change == "mesh":
+        models[2] = object_model_from_mesh(2, coloured(trimesh.creation.box(extents=(0.05, 0.05, 0.05)), (9, 9, 9)))
+        expected = "models.2: "
+    else:
+        config, expected = SceneConfig(**{**CONFIG.__dict__, "max_objects": 2}), "scene_config.max_objects: 3 there, 2 now"
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        write_synthetic_dataset(tmp_path / "out", SceneGenerator(models, config, backgrounds), 2, progress=False,
+                                with_depth=with_depth)
+    assert len(load_frames(tmp_path / "out", "train")) == 1  # nothing was added
+
+
+@pytest.mark.parametrize("arguments", [{"num_images": -5}, {"num_images": 0}, {"images_per_scene": 0}])
+def test_non_positive_counts_are_errors_not_empty_datasets(generator, tmp_path, arguments):
+    with pytest.raises(ValueError, match="need num_images >= 1, images_per_scene >= 1"):
+        write_synthetic_dataset(tmp_path, generator, **{"num_images": 1, **arguments}, progress=False)
+    assert not any(tmp_path.iterdir())
+
+
+def test_images_too_small_for_any_object_are_an_error():
+    with pytest.raises(ValueError, match=r"scenes of 8 x 6 pixels cannot show any object: .* covers at most \d+ pixels .* min_visib_pixels=50"):
+        SceneGenerator(toy_models(), SceneConfig(width=8, height=6, min_visib_pixels=50))
+    with pytest.raises(ValueError, match="cannot show any object"):  # large enough images, objects too far away
+        SceneGenerator(toy_models(), SceneConfig(width=64, height=48, distance_range=(3.0, 4.0), min_visib_pixels=10))
+    SceneGenerator(toy_models(), SceneConfig(width=64, height=48, distance_range=(0.3, 0.4), min_visib_pixels=10))
 
 
 RESUME_SCRIPT = textwrap.dedent(
