@@ -6,10 +6,16 @@
     python -m ssd6d.train -m +exp=demo loss.alpha=1.0,1.5       # a sweep, runs/multirun/<time>/<job>
     torchrun --nproc_per_node=2 -m ssd6d.train +exp=demo        # DistributedDataParallel
     python -m ssd6d.train +exp=demo resume=runs/<time>          # continue a run at its step
+    python -m ssd6d.train +exp=demo resume=runs/<time> train.steps=4000 optim.optimizer.lr=1e-4
 
 Each run writes ``runs/<time>/``: ``config.yaml`` (resolved), ``tensorboard/``, ``checkpoints/{last,best}.pt``,
 and with ``test`` set (``+exp=lmo``) ``test/``: the best checkpoint detected, refined and evaluated on a BOP split.
 Returns the best validation ``train.monitor`` value, for sweeps.
+
+``resume=`` continues with the checkpoint's weights, optimiser state and step, under the optimiser, schedule,
+``train`` settings, loss and augmentation configured now (changes to optimiser and schedule are printed,
+``ssd6d.training.loop``); it stops with a ValueError when the model, the labels (meta) or the data settings
+(``data_settings``) differ from the checkpoint's, or when ``train.steps`` leaves nothing to train.
 """
 
 from __future__ import annotations
@@ -45,6 +51,12 @@ NON_MAIN_RANK_OVERRIDES = ["hydra.run.dir=.", "hydra.output_subdir=null", "hydra
                            "hydra/hydra_logging=disabled"]
 
 
+# data keys that say where the data is or how fast it is made, not what it is: a resumed run may change them
+# (a run may continue on another machine; the meshes are compared through the checkpoint's objects)
+RUNTIME_DATA_KEYS = ("root", "folder", "background_dir", "workers", "compose.cache_dir", "compose.workers",
+                     "compose.prefetch")
+
+
 def architecture_config(model_cfg: DictConfig, num_classes: int, num_views: int, num_inplanes: int) -> dict:
     """The ``build_ssd6d`` arguments a checkpoint stores: the model group without ``_target_`` and the
     weights source (``pretrained``), plus the label counts."""
@@ -52,6 +64,18 @@ def architecture_config(model_cfg: DictConfig, num_classes: int, num_views: int,
     for key in ("_target_", "pretrained"):
         config.pop(key, None)
     return dict(config, num_classes=num_classes, num_views=num_views, num_inplanes=num_inplanes)
+
+
+def data_settings(data_cfg: DictConfig) -> dict:
+    """The data group as checkpoints keep it for resume checks: resolved, without ``RUNTIME_DATA_KEYS``."""
+    settings = OmegaConf.to_container(data_cfg, resolve=True)
+    for dotted in RUNTIME_DATA_KEYS:
+        *parents, key = dotted.split(".")
+        group = settings
+        for parent in parents:
+            group = group.get(parent) or {}
+        group.pop(key, None)
+    return settings
 
 
 def train(cfg: DictConfig, run_dir: Path) -> float:
@@ -85,7 +109,8 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         scheduler = instantiate(cfg.optim.scheduler)(optimizer) if cfg.optim.scheduler is not None else None
         trainer = Trainer(model, instantiate(cfg.loss), optimizer, scheduler, instantiate(cfg.augment, _convert_="all"),
                           train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings,
-                          objects=object_entries(data.models, data.meta["obj_ids"]))
+                          objects=object_entries(data.models, data.meta["obj_ids"]),
+                          data_config=data_settings(cfg.data))
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))
         torch.manual_seed(cfg.seed + 7919 * context.rank + trainer.step)  # augmentation differs per rank and step

@@ -1,18 +1,28 @@
 """The training loop: augment on the device, SSD-6D loss, optimiser step; logging, validation, checkpoints.
 
-``step`` counts optimiser steps done; a checkpoint saved at step k resumes with step k + 1, with the
-optimiser and schedule states restored (composed batches continue at step k + 1; a DataLoader restarts at the
-epoch containing step k).
+``step`` counts optimiser steps done; a checkpoint saved at step k resumes with step k + 1 (composed batches
+continue at step k + 1; a DataLoader restarts at the epoch containing step k). Resuming keeps the weights,
+the optimiser's state (Adam's moments and step counts) and the best score, and applies what is configured
+now: the optimiser's hyperparameters (lr, weight decay, ...) and the schedule, replayed from step 0 to k,
+so the lr at step k is the configured schedule's. Every changed setting is printed (``resume: optimizer lr
+0.001 -> 0.0005``); a changed ``monitor`` starts the best score over. What must not change (architecture,
+labels, data; steps left to train) is checked by ``ssd6d.training.checkpoints.check_resumable``.
 Every ``log_every`` steps the loss terms (averaged over ranks) and the learning rate go to TensorBoard;
 every ``val_every`` steps and at the end rank 0 validates (``ssd6d.training.validation``) and keeps the
-best checkpoint by ``monitor``; ``last.pt`` is written every ``checkpoint_every`` steps and at the end.
-A non-finite loss on any rank stops every rank at that step with ``NonFiniteLossError``.
+best checkpoint by ``monitor``; ``last.pt`` is written every ``checkpoint_every`` steps and at the end,
+the one it replaces kept as ``previous.pt``. No checkpoint is written with non-finite weights.
+A non-finite loss on any rank stops every rank at that step with ``NonFiniteLossError``, which names the
+newest checkpoint to resume from. The weights of step k are only proven by the loss of step k + 1: when
+that is the non-finite one and ``last.pt`` holds step k, ``previous.pt`` takes its place again.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import re
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,9 +32,9 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ssd6d.model.checkpoint import complete_model_config, read_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
 from ssd6d.training.batches import TrainingBatch
-from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST
+from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST, PREVIOUS, check_resumable, setting_changes
 from ssd6d.training.distributed import (
     DistributedContext,
     any_rank,
@@ -35,15 +45,40 @@ from ssd6d.training.distributed import (
 from ssd6d.training.run_logger import RunLogger
 from ssd6d.training.validation import validate
 
+# (path, step) of a checkpoint to resume from
+Resumable = tuple[Path, int]
+# torch warns when a schedule steps before the optimiser; replaying one on resume does so on purpose
+_SCHEDULE_BEFORE_OPTIMIZER = re.escape("Detected call of `lr_scheduler.step()` before `optimizer.step()`")
+# scheduler state_dict entries that are not settings: the position, and the lrs the optimiser gives
+_SCHEDULE_STATE_KEYS = {"last_epoch", "base_lrs", "verbose"}
+
+
+def resume_advice(resumable: Resumable | None) -> str:
+    if resumable is None:
+        return ("no checkpoint holds weights from before the divergence: start over with a lower "
+                "optim.optimizer.lr or check the data")
+    path, step = resumable
+    return (f"the newest checkpoint to resume from is {path} (step {step}): resume={path} with a lower "
+            "optim.optimizer.lr, or check the data")
+
 
 class NonFiniteLossError(FloatingPointError):
-    """The loss became NaN or infinite; the message names the step and every loss term."""
+    """The loss became NaN or infinite; the message names the step, every loss term and the newest
+    checkpoint that can be resumed (``resumable``, None when there is none)."""
 
-    def __init__(self, step: int, losses: dict[str, float]):
+    def __init__(self, step: int, losses: dict[str, float], resumable: Resumable | None = None):
         terms = ", ".join(f"{name}={value:.4g}" for name, value in losses.items())
-        super().__init__(f"non-finite loss at step {step}: {terms}; training stopped (lower optim.lr, "
-                         "check the data, or resume from the last checkpoint)")
-        self.step, self.losses = step, losses
+        super().__init__(f"non-finite loss at step {step}: {terms}; training stopped; {resume_advice(resumable)}")
+        self.step, self.losses, self.resumable = step, losses, resumable
+
+
+class NonFiniteWeightsError(FloatingPointError):
+    """Weights became NaN or infinite with every loss finite (the last step's update): nothing is written."""
+
+    def __init__(self, step: int, parameter: str, checkpoint: str, resumable: Resumable | None = None):
+        super().__init__(f"non-finite weights after step {step} (first: {parameter}); {checkpoint} not written; "
+                         f"{resume_advice(resumable)}")
+        self.step, self.parameter, self.resumable = step, parameter, resumable
 
 
 @dataclass(frozen=True)
@@ -92,6 +127,7 @@ class Trainer:
         meta: dict,
         settings: TrainSettings,
         objects: list[dict] | None = None,
+        data_config: dict | None = None,
     ):
         self.model, self.loss_fn, self.optimizer, self.scheduler = model, loss_fn, optimizer, scheduler
         self.augment = augment.to(context.device)
@@ -99,36 +135,108 @@ class Trainer:
         self.context, self.settings = context, settings
         self.model_config, self.meta = model_config, meta
         self.objects = objects  # the meshes and models_info every checkpoint carries (checkpoint.object_entries)
+        self.data_config = data_config  # the data settings a resume must keep (ssd6d.train.data_settings)
         self.checkpoint_dir = Path(run_dir) / CHECKPOINT_DIR
         self.logger = RunLogger(Path(run_dir) / "tensorboard", enabled=context.is_main)
         self.step = 0
         self.best: float | None = None
+        self.resumed: Resumable | None = None  # the checkpoint this run continues
+        self.last_steps: list[int] = []  # steps of this run's last.pt and previous.pt, newest first
         self._val_batches: list[TrainingBatch] | None = None
 
     # ---- state
 
     def restore(self, path: str | Path) -> None:
-        """Continue from checkpoint ``path``: weights, optimiser, schedule, step and best score."""
+        """Continue from checkpoint ``path`` (module docstring): raises ValueError (``check_resumable``)
+        before anything changes when the checkpoint cannot be continued with these settings."""
         payload = read_checkpoint(path, map_location=self.context.device)
-        if complete_model_config(payload["model_config"]) != complete_model_config(self.model_config):
-            raise ValueError(f"resume={path}: its model {payload['model_config']} differs from the configured "
-                             f"{self.model_config}")
-        if payload["meta"]["obj_ids"] != self.meta["obj_ids"]:
-            raise ValueError(f"resume={path}: trained on objects {payload['meta']['obj_ids']}, configured "
-                             f"{self.meta['obj_ids']}")
+        check_resumable(payload, path, self.model_config, self.meta, self.data_config, self.objects,
+                        self.settings.steps)
         unwrap_model(self.model).load_state_dict(payload["state_dict"])
-        if payload["optimizer"] is not None:
-            self.optimizer.load_state_dict(payload["optimizer"])
-        if self.scheduler is not None and payload["scheduler"] is not None:
-            self.scheduler.load_state_dict(payload["scheduler"])
+        changes = self.restore_optimizer_state(payload["optimizer"])
+        changes += self.replay_schedule(payload["scheduler"], payload["step"])
+        changes += self.restore_best(payload["extra"] or {})
         self.step = payload["step"]
-        self.best = (payload["extra"] or {}).get("best")
+        self.resumed = (Path(path), self.step)
+        if self.context.is_main:
+            for change in changes:
+                print(f"resume: {change}")
+
+    def restore_optimizer_state(self, saved: dict | None) -> list[str]:
+        """Load the optimiser's state, keep the configured hyperparameters; returns the changed ones."""
+        configured = [{k: v for k, v in group.items() if k != "params"} for group in self.optimizer.param_groups]
+        if saved is None:
+            return ["the checkpoint has no optimizer state: it starts afresh"]
+        self.optimizer.load_state_dict(saved)  # its param_groups bring the checkpoint's hyperparameters
+        for group, settings in zip(self.optimizer.param_groups, configured):
+            params = group["params"]
+            group.clear()
+            group.update(settings, params=params)
+        return optimizer_changes(saved["param_groups"], configured)
+
+    def replay_schedule(self, saved: dict | None, step: int) -> list[str]:
+        """Step the configured (fresh) schedule to ``step``: the lr a run configured so from the start would
+        have there, whatever the checkpoint's schedule was. Returns what changed."""
+        if self.scheduler is None:
+            return [] if saved is None else ["the checkpoint's scheduler is dropped: the lr stays constant"]
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_SCHEDULE_BEFORE_OPTIMIZER)
+            for _ in range(step):
+                self.scheduler.step()
+        name = type(self.scheduler).__name__
+        if saved is None:
+            return [f"scheduler {name} added, at step {step} of its schedule"]
+        changes = setting_changes(schedule_settings(saved), schedule_settings(self.scheduler.state_dict()))
+        return [f"scheduler {key} {old!r} -> {new!r}" for key, old, new in changes]
+
+    def restore_best(self, extra: dict) -> list[str]:
+        """The checkpoint's best score, unless it was measured by another ``monitor``: then it starts over."""
+        s = self.settings
+        configured = {"monitor": s.monitor, "monitor_mode": s.monitor_mode}
+        changes = setting_changes({key: extra.get(key, value) for key, value in configured.items()}, configured)
+        self.best = None if changes else extra.get("best")
+        return [f"train.{key} {old!r} -> {new!r}: the best score starts over" for key, old, new in changes]
 
     def save(self, name: str) -> None:
+        """Write checkpoint ``name`` of the current step (rank 0); ``last.pt``'s former self becomes
+        ``previous.pt``. NonFiniteWeightsError, writing nothing, when a weight is not finite."""
+        self.check_finite_weights(name)
+        path = self.checkpoint_dir / name
+        if name == LAST:
+            if self.last_steps and self.context.is_main:
+                os.replace(path, self.checkpoint_dir / PREVIOUS)
+            self.last_steps = [self.step, *self.last_steps[:1]]
+        if not self.context.is_main:
+            return
+        s = self.settings
+        extra = {"best": self.best, "monitor": s.monitor, "monitor_mode": s.monitor_mode, "data": self.data_config}
+        save_checkpoint(path, self.model, self.model_config, self.meta, self.optimizer, self.step, self.scheduler,
+                        extra=extra, objects=self.objects)
+
+    def check_finite_weights(self, name: str) -> None:
+        """NonFiniteWeightsError (naming checkpoint ``name``) when a weight is not finite: on every rank, as DDP
+        keeps their weights equal."""
+        parameters = unwrap_model(self.model).named_parameters()
+        bad = next((key for key, p in parameters if not torch.isfinite(p).all()), None)
+        if bad is not None:
+            raise NonFiniteWeightsError(self.step, bad, name, self.resumable())
+
+    def resumable(self) -> Resumable | None:
+        """The newest checkpoint to resume from: this run's last.pt, else the checkpoint it continues."""
+        return (self.checkpoint_dir / LAST, self.last_steps[0]) if self.last_steps else self.resumed
+
+    def discard_unproven_last(self) -> None:
+        """After a non-finite loss at step ``self.step + 1``: a last.pt of ``self.step`` holds the weights that
+        gave it, so previous.pt (or nothing) takes its place."""
+        if not self.last_steps or self.last_steps[0] != self.step:
+            return
+        self.last_steps.pop(0)
         if self.context.is_main:
-            save_checkpoint(self.checkpoint_dir / name, self.model, self.model_config, self.meta, self.optimizer,
-                            self.step, self.scheduler, extra=dict(best=self.best, monitor=self.settings.monitor),
-                            objects=self.objects)
+            last = self.checkpoint_dir / LAST
+            if self.last_steps:
+                os.replace(self.checkpoint_dir / PREVIOUS, last)
+            else:
+                last.unlink()
 
     # ---- steps
 
@@ -142,7 +250,8 @@ class Trainer:
         values = average_across_ranks(torch.stack([losses[n].detach().float() for n in names]), self.context)
         terms = dict(zip(names, values.tolist()))
         if not all(math.isfinite(v) for v in terms.values()):
-            raise NonFiniteLossError(self.step + 1, terms)
+            self.discard_unproven_last()
+            raise NonFiniteLossError(self.step + 1, terms, self.resumable())
         self.optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         if self.settings.grad_clip_norm is not None:
@@ -210,3 +319,27 @@ class Trainer:
         scalars = {f"loss/{name.removeprefix('loss_')}": value for name, value in terms.items()}
         scalars["train/lr"] = self.optimizer.param_groups[0]["lr"]
         self.logger.scalars(scalars, self.step)
+
+
+def schedule_settings(state: dict) -> dict:
+    """A scheduler state_dict's settings (T_max, eta_min, gamma, ...), without its position and private state."""
+    return {k: v for k, v in state.items() if not k.startswith("_") and k not in _SCHEDULE_STATE_KEYS}
+
+
+def base_hyperparameters(group: dict) -> dict:
+    """An optimiser param group's settings, with the lr the run was configured with (a scheduler keeps it
+    as ``initial_lr`` and moves ``lr`` along its schedule)."""
+    settings = {k: v for k, v in group.items() if k not in ("params", "initial_lr")}
+    return dict(settings, lr=group.get("initial_lr", group["lr"]))
+
+
+def optimizer_changes(saved_groups: list[dict], configured_groups: list[dict]) -> list[str]:
+    """``optimizer lr 0.001 -> 0.0005`` for each hyperparameter both sides have that differs."""
+    changes = []
+    for index, (saved, configured) in enumerate(zip(saved_groups, configured_groups)):
+        where = "optimizer" if len(configured_groups) == 1 else f"optimizer group {index}"
+        saved, configured = base_hyperparameters(saved), base_hyperparameters(configured)
+        common = saved.keys() & configured.keys()  # a key only one torch version knows is no change
+        changes += [f"{where} {key} {old!r} -> {new!r}" for key, old, new in
+                    setting_changes({k: saved[k] for k in common}, {k: configured[k] for k in common})]
+    return changes
