@@ -7,10 +7,8 @@ achieved FLOP/s; and the network's prediction time against the number of objects
 Stages (the path of ``ssd6d.detect``): backbone and heads forward (random weights) of the image resized to
 S x S; decoding (threshold + per-class NMS + top-k) and the 3 x 3 hypothesis pool (box -> translation with
 3 box-fit iterations) of oracle outputs for the frame's ground truth (``ssd6d.infer.oracle``: as many
-detections as annotated instances, as a trained network would give); RGB contour refinement, RGB
-verification, RGB-D ICP and RGB-D verification of those pools (P = 9 hypotheses per detection) with the
-EGL renderer (CPU only: Mesa llvmpipe; depth is the ground-truth render, LM-O here has none).
-Heads are sized for LM-O: 8 classes, 337 views (level 3 hemisphere), 19 in-plane bins.
+detections as annotated instances, as a trained network would give). The refinement and verification of
+those pools: ``benchmarks/bench_refine.py``. Heads are sized for LM-O: 8 classes, 337 views (level 3 hemisphere), 19 in-plane bins.
 
 Time: the best of the repeats after one warm-up run (the least disturbed run; the CPU may be shared).
 Memory: CPU: peak resident set size of the process during the stage's runs (sampled every millisecond) and
@@ -44,8 +42,6 @@ from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import PoseDecoder, decode_detections, hypothesis_pool
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model import DEFAULT_ASPECT_RATIOS, SSD6D, PredictionHeads, boxes_per_location, build_backbone
-from ssd6d.refine import refine_rgb, refine_rgbd, verify_rgb, verify_rgbd
-from ssd6d.render.renderer import Renderer
 
 if TYPE_CHECKING:
     from typing_extensions import Self
@@ -230,34 +226,6 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
     return rows, t_backbone, flops_backbone, maps, model, (pools, kept)
 
 
-def refinement_rows(image, K, depth, pools, kept, obj_ids, renderer, repeats) -> list[str]:
-    """Table rows: RGB / RGB-D refinement and verification of the pools (CPU + EGL)."""
-    pool_R, pool_t = pools.R.cpu().double(), pools.t.cpu().double()
-    n, p = pool_R.shape[:2]
-    ids = [obj_ids[c] for c in kept.labels.cpu().tolist() for _ in range(p)]
-    R, t = pool_R.reshape(n * p, 3, 3), pool_t.reshape(n * p, 3)
-    cpu = torch.device("cpu")
-    rows = []
-    for mode, refine, verify, data in (
-        ("RGB", refine_rgb, verify_rgb, image),
-        ("RGB-D", refine_rgbd, verify_rgbd, depth),
-    ):
-        t_ref, m_ref, refined = measure(
-            lambda refine=refine, data=data: refine(data, K, R, t, ids, renderer), repeats, cpu
-        )
-        t_ver, m_ver, _ = measure(
-            lambda verify=verify, data=data, refined=refined: verify(
-                data, K, refined.R, refined.t, ids, renderer
-            ),
-            repeats,
-            cpu,
-        )
-        ok = int((refined.status == 0).sum())
-        rows.append(row(f"refinement {mode}", t_ref, m_ref, f"{n * p} hypotheses, {ok} converged"))
-        rows.append(row(f"verification {mode}", t_ver, m_ver, f"{n * p} hypotheses"))
-    return rows
-
-
 def scalability_rows(name, size, maps, model, t_backbone, device, views, inplanes, repeats) -> list[str]:
     out = []
     with torch.no_grad():
@@ -313,7 +281,7 @@ def main() -> None:
         f"{len(frame.instances)} instances; {len(obj_ids)} classes, {len(views)} views, {len(inplanes)} in-plane bins\n"
     )
 
-    scalability, pools_for_refinement = [], None
+    scalability = []
     with tempfile.TemporaryDirectory() as cache:
         for device in devices:
             for name, size in BACKBONES:
@@ -322,7 +290,7 @@ def main() -> None:
                     if (name == "inception_v4" and device.type == "cpu")
                     else args.repeats
                 )
-                rows, t_backbone, _, maps, model, pools = network_stages(
+                rows, t_backbone, _, maps, model, _ = network_stages(
                     name, size, device, frame, image, K, obj_ids, models, views, inplanes, cache, repeats
                 )
                 print(f"### {name} at {size} on {device.type} (best of {repeats})\n")
@@ -331,31 +299,7 @@ def main() -> None:
                 scalability += scalability_rows(
                     name, size, maps, model, t_backbone, device, views, inplanes, repeats
                 )
-                if device.type == "cpu" and pools_for_refinement is None:
-                    pools_for_refinement = pools
                 del model, maps
-
-    pools, kept = pools_for_refinement
-    with Renderer({i: m.mesh for i, m in models.items()}, image.shape[2], image.shape[1]) as renderer:
-        gts = frame.instances
-        depth = torch.from_numpy(
-            renderer.render(
-                [g.obj_id for g in gts],
-                np.stack([g.R for g in gts]),
-                np.stack([g.t for g in gts]),
-                frame.K,
-                rgb=False,
-            ).depth
-        )
-        print(
-            f"### Refinement and verification of the {len(kept.scores)} pools (CPU, EGL llvmpipe; "
-            f"best of {min(args.repeats, 2)})\n"
-        )
-        print("| stage | ms | peak MB | rise MB | notes |\n|---|---|---|---|---|")
-        print(
-            "\n".join(refinement_rows(image, K, depth, pools, kept, obj_ids, renderer, min(args.repeats, 2)))
-            + "\n"
-        )
 
     print("### Prediction time against the number of classes (heads grow with C)\n")
     print(

@@ -1,80 +1,103 @@
-"""Refinement time for a 3 x 3 pool (P = 9 hypotheses) per detection, 1 and 5 detections, RGB and RGB-D,
-on a real 640 x 480 LM-O frame, relative to one forward pass of the small backbone.
+"""Refinement and verification of the 72 hypotheses of one LM-O frame, against the network forward.
 
-Run: PYOPENGL_PLATFORM=egl SSD6D_LMO_DIR=../shared/data/lmo .venv/bin/python benchmarks/bench_refine.py
-The scene depth (LM-O ships none here) is the ground-truth render. torch runs single-threaded (set
-BENCH_THREADS to change): on a shared CPU, thread pools mostly spin on these small tensors.
+    PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_refine.py [--lmo $SSD6D_LMO_DIR] [--repeats 3]
+
+The frame, the 8 detections and their 3 x 3 pools are ``bench_e2e.py``'s (oracle outputs of the ground truth
+through the real decoder and pool, LM-O scene 2 image 3, 640 x 480); depth is the ground-truth render (the
+LM-O slice has none). One torch thread. Every figure is printed with its ratio to the network forward
+(mobilenetv3_small_100 at 160 with LM-O heads: backbone + heads) measured in the same run.
+Rows: the view templates of the 8 objects (built into an empty cache, then read back), and per mode the
+refinement alone, the verification alone, and ``refine_and_select`` (refinement, verification of the refined
+and the input poses, selection: what ``python -m ssd6d.detect refine=...`` runs per image).
+Time: the best of the repeats after a warm-up; memory: the process's peak resident set and its rise.
 """
 
+from __future__ import annotations
+
+import argparse
 import os
+import tempfile
 import time
-from functools import partial
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
+import torch.nn.functional as F
+from bench_e2e import MB, measure, network_stages
 
 from ssd6d.data.bop import load_frames, load_models
-from ssd6d.model.backbone import build_backbone
-from ssd6d.refine import refine_and_select
+from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.refine import (
+    RefineConfig,
+    Templates,
+    refine_and_select,
+    refine_rgb,
+    refine_rgbd,
+    verify_rgb,
+    verify_rgbd,
+)
 from ssd6d.render.renderer import Renderer
 
-POOL = 9  # 3 views x 3 in-plane rotations
+BACKBONE, SIZE = "mobilenetv3_small_100", 160
 
 
-def best_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lmo", default=os.environ.get("SSD6D_LMO_DIR", "/work/shared/data/lmo"))
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cpu = torch.device("cpu")
+    models = load_models(args.lmo, "models_eval")
+    obj_ids = sorted(models)
+    frame = load_frames(args.lmo)[0]
+    image, K = frame.read_rgb(), torch.from_numpy(frame.K)
+    views, inplanes = view_sphere(3), inplane_angles()
+    with tempfile.TemporaryDirectory() as cache:
+        _, _, _, _, model, (pools, kept) = network_stages(BACKBONE, SIZE, cpu, frame, image, K, obj_ids, models,
+                                                          views, inplanes, cache, args.repeats)
+        x = F.interpolate(image[None], size=(SIZE, SIZE), mode="bilinear", antialias=True)
+        with torch.no_grad():
+            forward, _, _ = measure(lambda: model.heads(model.backbone(x)), 10, cpu)
         start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
+        templates = Templates.build({i: m.mesh for i, m in models.items()}, RefineConfig().templates, cache)
+        built = time.perf_counter() - start
+        loaded, _, _ = measure(lambda: Templates.build({i: m.mesh for i, m in models.items()},
+                                                       RefineConfig().templates, cache), 1, cpu)
+    with Renderer({i: m.mesh for i, m in models.items()}, image.shape[2], image.shape[1]) as renderer:
+        gts = frame.instances
+        depth = torch.from_numpy(renderer.render([g.obj_id for g in gts], np.stack([g.R for g in gts]),
+                                                 np.stack([g.t for g in gts]), frame.K, rgb=False).depth)
 
+    pool_R, pool_t = pools.R.double(), pools.t.double()
+    n, p = pool_R.shape[:2]
+    detection_ids = [obj_ids[c] for c in kept.labels.tolist()]
+    ids = [i for i in detection_ids for _ in range(p)]
+    R, t = pool_R.reshape(n * p, 3, 3), pool_t.reshape(n * p, 3)
 
-def pools(frame, count: int, rng):
-    """count detections (the frame's first instances), each with POOL poses 5-15 deg / 1-3 cm off."""
-    instances = frame.instances[:count]
-    axes = rng.normal(size=(count, POOL, 3))
-    axes *= np.radians(rng.uniform(5, 15, (count, POOL, 1))) / np.linalg.norm(axes, axis=-1, keepdims=True)
-    R = Rotation.from_rotvec(axes.reshape(-1, 3)).as_matrix().reshape(count, POOL, 3, 3)
-    R = R @ np.stack([g.R for g in instances])[:, None]
-    t = np.stack([g.t for g in instances])[:, None] + rng.normal(scale=0.012, size=(count, POOL, 3))
-    return R, t, [g.obj_id for g in instances]
+    def line(stage: str, seconds: float, memory=None, note: str = "") -> str:
+        mem = f"{memory.peak / MB:.0f} | {(memory.peak - memory.start) / MB:+.0f}" if memory else " | "
+        return f"| {stage} | {seconds * 1e3:.1f} | {seconds / forward:.0f}x | {mem} | {note} |"
 
-
-def main():
-    torch.set_num_threads(int(os.environ.get("BENCH_THREADS", "1")))
-    root = os.environ.get("SSD6D_LMO_DIR", "../shared/data/lmo")
-    models = load_models(root, "models_eval")
-    frame = load_frames(root)[0]
-    image = frame.read_rgb()
-    backbone = build_backbone("mobilenetv3_small_100").eval()
-    size = backbone.default_image_size
-    x = torch.rand(1, 3, size, size)
-    with torch.no_grad():
-        backbone(x)
-        forward = best_time(lambda: backbone(x), 10)
-    rng = np.random.default_rng(0)
-    with Renderer({k: m.mesh for k, m in models.items()}, image.shape[2], image.shape[1]) as renderer:
-        gt_R = np.stack([g.R for g in frame.instances])
-        gt_t = np.stack([g.t for g in frame.instances])
-        depth = torch.from_numpy(
-            renderer.render([g.obj_id for g in frame.instances], gt_R, gt_t, frame.K, rgb=False).depth
-        )
-        print(
-            f"torch threads {torch.get_num_threads()}; backbone mobilenetv3_small_100 forward at "
-            f"{size}x{size}: {forward * 1000:.1f} ms"
-        )
-        print(f"{'mode':5s} {'detections':>10s} {'hypotheses':>10s} {'seconds':>8s} {'x backbone':>10s}")
-        for mode in ("rgb", "rgbd"):
-            for count in (1, 5):
-                R, t, ids = pools(frame, count, rng)
-                args = (image, frame.K, R, t, ids, renderer)
-                options = {"refine": mode, "depth": depth if mode == "rgbd" else None}
-                seconds = best_time(partial(refine_and_select, *args, **options), 2)
-                print(f"{mode:5s} {count:10d} {count * POOL:10d} {seconds:8.2f} {seconds / forward:10.0f}")
+    print(f"{n} detections x {p} hypotheses = {n * p}; torch threads {torch.get_num_threads()}\n")
+    print("| stage | ms | x forward | peak MB | rise MB | notes |\n|---|---|---|---|---|---|")
+    print(line(f"network forward ({BACKBONE} at {SIZE} + heads)", forward))
+    print(line(f"templates of {len(models)} objects, built", built, note="once per mesh and settings, cached"))
+    print(line("templates, read from the cache", loaded))
+    for mode, refine, verify, data in (("rgb", refine_rgb, verify_rgb, image),
+                                       ("rgbd", refine_rgbd, verify_rgbd, depth)):
+        t_ref, m_ref, refined = measure(lambda refine=refine, data=data: refine(data, K, R, t, ids, templates),
+                                        args.repeats, cpu)
+        t_ver, m_ver, _ = measure(lambda verify=verify, data=data, refined=refined: verify(
+            data, K, refined.R, refined.t, ids, templates), args.repeats, cpu)
+        config, scene_depth = RefineConfig(mode=mode), depth if mode == "rgbd" else None
+        t_all, m_all, _ = measure(lambda config=config, scene_depth=scene_depth: refine_and_select(
+            image, K, pool_R, pool_t, detection_ids, templates, config, depth=scene_depth), args.repeats, cpu)
+        ok = int((refined.status == 0).sum())
+        print(line(f"refinement {mode}", t_ref, m_ref, f"{ok} of {n * p} converged"))
+        print(line(f"verification {mode}", t_ver, m_ver))
+        print(line(f"refine_and_select {mode}", t_all, m_all, "refinement + 2 verifications + selection"))
 
 
 if __name__ == "__main__":

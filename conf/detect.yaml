@@ -2,7 +2,8 @@
 # python -m ssd6d.detect checkpoint=lmo input=path/to/photos   (the LM-O checkpoint shipped in the package)
 # Writes <out_dir>/results.csv (BOP results, best pose per detection) and <out_dir>/overlays/<image>.png.
 defaults:
-  - _self_
+  - refine: none         # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
+  - _self_                 # (every setting: conf/refine/base.yaml, e.g. refine.rgb.n_rounds=4)
 
 checkpoint: ???          # an ssd6d checkpoint (.pt) from python -m ssd6d.train, or the name of one shipped
                          # in the package (ssd6d/assets/checkpoints/<name>.pt, e.g. lmo)
@@ -17,7 +18,6 @@ scene_id: 0              # written to the results CSV; im_id is the image's nume
 device: cpu              # cpu, cuda, cuda:1, or auto (the GPU when there is one)
 on_error: skip           # skip: report a failing image and go on (a count at the end); stop: end the run.
                          # Either way results.csv holds the images done
-refine: none             # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
 depth: null              # a folder of BOP depth PNGs named like the images (for refine=rgbd)
 depth_scale: 1.0         # depth PNG value * depth_scale = millimetres (BOP's scene_camera depth_scale)
 overlays: true

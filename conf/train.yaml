@@ -10,6 +10,7 @@ defaults:
   - loss: ssd6d
   - optim: adam
   - augment: photometric
+  - refine: rgb       # the test stage's refinement and verification (conf/refine/)
   - _self_
 
 seed: 0
@@ -18,7 +19,7 @@ torch_threads: null   # intra-op CPU threads of the training process (null = tor
                       # CPU shared with loader workers, 1 avoids threads waiting on a busy core
 resume: null          # a run directory (its checkpoints/last.pt) or a checkpoint file; optim and train
                       # settings may change (printed), model, labels and data settings must match
-test: null            # after training, detect + refine + evaluate a BOP split (see conf/exp/lmo.yaml)
+test: null            # after training, detect + refine (the refine group) + evaluate a BOP split (conf/exp/lmo.yaml)
 
 train:
   steps: 20000

@@ -28,6 +28,7 @@ import io
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ from ssd6d.detect import CONF_DIR
 from ssd6d.eval.report import evaluate_results
 from ssd6d.eval.tables import write_text_atomic
 from ssd6d.pipeline import build_detector, detect_frames
-from ssd6d.refine import REFINE_MODES
+from ssd6d.refine import REFINE_MODES, RefineConfig
 
 POOL_SIZES = ((1, 1), (3, 3), (5, 5))
 METRICS = ("VSS", "ADD", "ADD-S", "F1")
@@ -49,6 +50,7 @@ ABLATION_DEFAULTS = {
     "split": "test",
     "pool_sizes": [list(p) for p in POOL_SIZES],
     "refine_modes": list(REFINE_MODES),
+    "refine": None,  # the settings of conf/refine/base.yaml (None = its defaults), run in each mode
     "out_dir": None,  # None = runs/ablation/<time>
     "models_subdir": "models",
 }
@@ -91,6 +93,7 @@ def pool_ablation(
     models_subdir: str = "models",
     eval_models_subdir: str | None = None,
     names: Mapping[int, str] | None = None,
+    refine: RefineConfig = RefineConfig(),
 ) -> dict:
     """Detect, refine and evaluate ``split`` of ``dataset_root`` for every pool size and refinement mode.
 
@@ -99,6 +102,7 @@ def pool_ablation(
         pool_sizes: (V, R) pairs, the infer group's top_views, top_inplanes. refine_modes: of "none", "rgb", "rgbd".
         infer: conf/detect.yaml's infer options (default: that file's); top_views / top_inplanes are replaced.
         eval_models_subdir, names: as evaluate_results' models_subdir and names.
+        refine: the refinement settings, run with each mode of ``refine_modes``.
     Returns:
         ``{"rows": [one dict per setting, keys COLUMNS], "notes": [str], "markdown": str}``; also written to
         ``out_dir/ablation.csv`` and ``ablation.md``.
@@ -132,7 +136,8 @@ def pool_ablation(
             detector, _, models = build_detector(checkpoint, options, root, models_subdir)
             for mode in modes:
                 setting = out_dir / f"V{views}_R{inplanes}_{mode}"
-                estimates, renderer, seconds = detect_frames(detector, models, frames, mode, renderer=renderer)
+                estimates, renderer, seconds = detect_frames(detector, models, frames, replace(refine, mode=mode),
+                                                             renderer=renderer)
                 write_results_csv(setting / "results.csv", estimates)
                 report = evaluate_results(
                     root, setting / "results.csv", setting / "eval", split, eval_models_subdir, names
@@ -226,6 +231,7 @@ def main(argv: Sequence[str]) -> dict:
         OmegaConf.to_container(cfg.infer, resolve=True),
         out_dir,
         cfg.models_subdir,
+        refine=RefineConfig.from_dict(OmegaConf.to_container(cfg.refine, resolve=True) or {}),
     )
     print(result["markdown"])
     print(f"tables and per-setting results: {Path(out_dir).resolve()}")

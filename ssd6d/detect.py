@@ -24,8 +24,14 @@ from omegaconf import DictConfig, OmegaConf
 from ssd6d.data.bop import write_results_csv
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.model.checkpoint import resolve_checkpoint
-from ssd6d.pipeline import build_detector, detect_image, renderer_for, write_png
-from ssd6d.refine import REFINE_MODES
+from ssd6d.pipeline import (
+    build_detector,
+    detect_image,
+    refine_config,
+    refine_templates,
+    renderer_for,
+    write_png,
+)
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
@@ -115,9 +121,8 @@ def detect(cfg: DictConfig) -> Path:
 
     A failing image is reported and skipped (``on_error=skip``) or ends the run (``stop``); either way
     ``results.csv`` holds the estimates of every image done."""
-    if cfg.refine not in REFINE_MODES:
-        raise ValueError(f"refine must be one of {REFINE_MODES}, got {cfg.refine!r}")
-    if cfg.refine == "rgbd" and not cfg.depth:
+    refine = refine_config(OmegaConf.to_container(cfg.refine, resolve=True))
+    if refine.mode == "rgbd" and not cfg.depth:
         raise ValueError("refine=rgbd needs depth=<folder of depth PNGs named like the images>")
     if cfg.on_error not in ON_ERROR:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
@@ -132,6 +137,7 @@ def detect(cfg: DictConfig) -> Path:
     else:
         source, K, size = "of the checkpoint", np.asarray(meta["K"], float), (meta["width"], meta["height"])
     intrinsics = partial(intrinsics_for, K=K, size=tuple(size), source=source, scale=not cfg.intrinsics)
+    templates = refine_templates(models, refine)
 
     out_dir = Path(to_absolute_path(cfg.out_dir))
     paths = image_paths(Path(to_absolute_path(cfg.input)))
@@ -140,7 +146,7 @@ def detect(cfg: DictConfig) -> Path:
         for index, path in enumerate(paths):
             try:
                 image_estimates, renderer = detect_one(cfg, detector, meta, models, path, index, intrinsics,
-                                                       renderer, out_dir)
+                                                       (refine, templates), renderer, out_dir)
                 estimates += image_estimates
             except Exception as err:  # one bad image must not cost the others their results
                 if cfg.on_error == "stop":
@@ -159,18 +165,17 @@ def detect(cfg: DictConfig) -> Path:
     return csv_path
 
 
-def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, renderer, out_dir: Path):
-    """Detect in one image and write its overlay. Returns its pose estimates and the (maybe new) renderer."""
+def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, refinement, renderer, out_dir: Path):
+    """Detect in one image (``refinement``: the RefineConfig and its templates) and write its overlay. Returns
+    its pose estimates and the (maybe new) renderer of the overlays."""
     rgb = read_rgb(path)
     height, width = rgb.shape[:2]
     K = intrinsics((width, height))
     depth = None
     if cfg.depth:
         depth = read_depth(Path(to_absolute_path(cfg.depth)) / f"{path.stem}.png", cfg.depth_scale, (width, height))
-    if cfg.refine != "none":
-        renderer = renderer_for(renderer, models, width, height)
     start = time.perf_counter()
-    detections = detect_image(detector, rgb, K, cfg.refine, renderer, depth)
+    detections = detect_image(detector, rgb, K, *refinement, depth)
     seconds = time.perf_counter() - start
     print(f"{path.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms{detection_summary(detections, meta)}")
     if cfg.overlays:

@@ -1,8 +1,9 @@
 """Checkpoint -> detections -> refined, verified poses -> evaluation: the glue the CLIs share.
 
 ``build_detector`` makes a ``Detector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
-object models unless a dataset is given); ``detect_image`` runs it on one image and,
-with ``refine`` = "rgb" | "rgbd", refines and verifies every hypothesis pool; ``detect_frames`` does that
+object models unless a dataset is given); ``detect_image`` runs it on one image and, with a ``RefineConfig``
+of mode "rgb" | "rgbd" (``conf/refine/``), refines and verifies every hypothesis pool against the objects'
+view templates (``refine_templates``); ``detect_frames`` does that
 for BOP frames (writing overlays), and ``test_checkpoint`` adds the BOP results CSV and the evaluation
 report of a whole split. Conventions as in ``ssd6d``: metres, OpenCV camera, xyxy boxes.
 """
@@ -31,7 +32,7 @@ from ssd6d.model.checkpoint import (
     read_checkpoint,
     resolve_checkpoint,
 )
-from ssd6d.refine import refine_and_select
+from ssd6d.refine import RefineConfig, Templates, refine_and_select
 from ssd6d.training.distributed import resolve_device
 
 
@@ -59,55 +60,73 @@ def build_detector(checkpoint, infer: dict, dataset_root=None, models_subdir: st
     return detector, meta, models
 
 
-def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: str = "none", renderer=None,
-                 depth: torch.Tensor | None = None) -> Detections:
-    """Detections of one (H, W, 3) uint8 image with intrinsics K (3, 3); with ``refine`` = "rgb" or "rgbd"
-    every hypothesis of every pool is refined and verified (``ssd6d.refine``) and each detection keeps its
-    best-verified one (``renderer`` renders W x H; ``depth`` (H, W) metres for "rgbd")."""
+def refine_config(refine: RefineConfig | dict | str | None) -> RefineConfig:
+    """A ``RefineConfig`` from itself, a ``conf/refine`` group (dict) or a mode name ("none", "rgb", "rgbd")."""
+    if isinstance(refine, RefineConfig):
+        return refine
+    if refine is None or isinstance(refine, str):
+        return RefineConfig(mode=refine or "none")
+    return RefineConfig.from_dict(dict(refine))
+
+
+def refine_templates(models: dict, refine: RefineConfig) -> Templates | None:
+    """The view templates of ``models`` that ``refine`` needs (None for mode "none"), built once, cached."""
+    if refine.mode == "none":
+        return None
+    return Templates.build({i: m.mesh for i, m in models.items()}, refine.templates, refine.cache_dir)
+
+
+def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: RefineConfig = RefineConfig("none"),
+                 templates: Templates | None = None, depth: torch.Tensor | None = None) -> Detections:
+    """Detections of one (H, W, 3) uint8 image with intrinsics K (3, 3); with ``refine.mode`` "rgb" or "rgbd"
+    every hypothesis of every pool is refined and verified (``ssd6d.refine``, against ``templates``) and
+    each detection keeps its best-verified one (``depth`` (H, W) metres for "rgbd")."""
     image = torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0
     (detections,) = detector.detect(image[None], torch.as_tensor(K, dtype=torch.float32))
-    if refine == "none" or len(detections) == 0:
+    if refine.mode == "none" or len(detections) == 0:
         return detections
     selection = refine_and_select(image, torch.as_tensor(K), detections.pool_R, detections.pool_t,
-                                  detections.obj_ids.tolist(), renderer, refine=refine, depth=depth)
+                                  detections.obj_ids.tolist(), templates, refine, depth=depth)
     return replace(detections, pool_R=selection.pool_R.to(detections.pool_R.dtype),
                    pool_t=selection.pool_t.to(detections.pool_t.dtype), best=selection.index)
 
 
-def detect_frames(detector: Detector, models: dict, frames, refine: str = "none", overlay_dir=None,
-                  renderer=None) -> tuple[list, object, float]:
+def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig = RefineConfig("none"),
+                  overlay_dir=None, renderer=None) -> tuple[list, object, float]:
     """Pose estimates (BOP ``PoseEstimate``, best pose per detection) of BOP ``frames``; ``refine`` as in
     ``detect_image`` (depth from each frame for "rgbd"). Overlays go to ``overlay_dir/<im_id>.png`` when
-    given. Returns the estimates, the renderer (created on first need, reusable) and the seconds spent
-    detecting and refining (image reading and overlays excluded)."""
+    given. Returns the estimates, the renderer of the overlays (created on first need, reusable) and the
+    seconds spent detecting and refining (image reading and overlays excluded)."""
+    templates = refine_templates(models, refine)
     estimates, seconds = [], 0.0
     for frame in tqdm(frames, desc="detect", unit="img"):
         rgb = (frame.read_rgb().permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-        if refine != "none" or overlay_dir is not None:
-            renderer = renderer_for(renderer, models, rgb.shape[1], rgb.shape[0])
-        depth = frame.read_depth() if refine == "rgbd" else None
+        depth = frame.read_depth() if refine.mode == "rgbd" else None
         start = time.perf_counter()
-        detections = detect_image(detector, rgb, frame.K, refine, renderer, depth)
+        detections = detect_image(detector, rgb, frame.K, refine, templates, depth)
         elapsed = time.perf_counter() - start
         seconds += elapsed
         estimates += detections.to_pose_estimates(frame.scene_id, frame.im_id, elapsed)
         if overlay_dir is not None:
+            renderer = renderer_for(renderer, models, rgb.shape[1], rgb.shape[0])
             picture = draw_detections(rgb, detections, frame.K, models, renderer)
             write_png(Path(overlay_dir) / f"{frame.scene_id:06d}_{frame.im_id:06d}.png", picture)
     return estimates, renderer, seconds
 
 
-def test_checkpoint(checkpoint, dataset_root, out_dir, infer: dict, split: str = "test", refine: str = "none",
-                    names: dict[int, str] | None = None, overlays: bool = True) -> dict:
-    """Detect (and refine) every frame of ``dataset_root/split`` with ``checkpoint``; writes
-    ``out_dir/results.csv``, ``out_dir/overlays/`` and the evaluation report ``out_dir/eval/``
+def test_checkpoint(checkpoint, dataset_root, out_dir, infer: dict, split: str = "test",
+                    refine: RefineConfig | dict | str | None = None, names: dict[int, str] | None = None,
+                    overlays: bool = True) -> dict:
+    """Detect (and refine, ``refine_config(refine)``) every frame of ``dataset_root/split`` with ``checkpoint``;
+    writes ``out_dir/results.csv``, ``out_dir/overlays/`` and the evaluation report ``out_dir/eval/``
     (``ssd6d.eval.report``, whose dict it returns)."""
     out_dir = Path(out_dir)
     # the split's own models/ when it has them; else (e.g. a root with models_eval/ only) the checkpoint's
     models_root = dataset_root if (Path(dataset_root) / "models").is_dir() else None
     detector, _, models = build_detector(checkpoint, infer, models_root)
     frames = load_frames(dataset_root, split)
-    estimates, renderer, _ = detect_frames(detector, models, frames, refine, out_dir / "overlays" if overlays else None)
+    estimates, renderer, _ = detect_frames(detector, models, frames, refine_config(refine),
+                                           out_dir / "overlays" if overlays else None)
     write_results_csv(out_dir / "results.csv", estimates)
     try:
         return evaluate_results(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names)

@@ -123,7 +123,7 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
     if cfg.test is not None and context.is_main:
         report = test_checkpoint(run_dir / "checkpoints" / "best.pt", cfg.test.root, run_dir / "test",
                                  OmegaConf.to_container(cfg.test.infer, resolve=True), cfg.test.split,
-                                 cfg.test.refine)
+                                 OmegaConf.to_container(cfg.refine, resolve=True))
         print(report["markdown"])
     return score
 

@@ -143,9 +143,9 @@ def test_training_with_a_test_split_detects_and_evaluates_it(tmp_path, toy_root)
     config = SceneConfig(width=64, height=48, max_objects=2, distance_range=(0.3, 0.5), min_visib_pixels=10)
     root = write_synthetic_dataset(tmp_path / "data", SceneGenerator(load_models(toy_root), config), 2, seed=5,
                                    split="test", progress=False)
-    test = f"test={{root: {root}, split: test, refine: none, infer: {{score_threshold: 0.0, top_k: 2}}}}"
+    test = f"test={{root: {root}, split: test, infer: {{score_threshold: 0.0, top_k: 2}}}}"
     (tmp_path / "run").mkdir()
-    train(compose_train([f"data.root={toy_root}", *TINY_OVERRIDES, test]), tmp_path / "run")
+    train(compose_train([f"data.root={toy_root}", *TINY_OVERRIDES, test, "refine=none"]), tmp_path / "run")
     assert len(read_results_csv(tmp_path / "run" / "test" / "results.csv")) == 4  # 2 per image at threshold 0
     assert (tmp_path / "run" / "test" / "eval" / "metrics.md").is_file()
     assert len(list((tmp_path / "run" / "test" / "overlays").glob("*.png"))) == 2

@@ -59,8 +59,7 @@ train:
 
 demo:                    # python -m ssd6d.demo (make demo): train, then test on held-out synthetic scenes
   run_dir: null          # null = runs/demo/<time>
-  test_images: 24
-  refine: rgb            # none | rgb
+  test_images: 24        # detected, refined and verified as the refine group says (rgb)
   infer:                 # as conf/detect.yaml's infer group
     score_threshold: 0.3
     nms_iou: 0.45
@@ -72,7 +71,7 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
     cache_dir: null
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
-    refine: none         # rgb: about 100 s a frame on two cores today (the refinement-speed issue)
+    refine: rgb          # the refine group's mode for these frames: none | rgb
     infer:
       score_threshold: 0.3
       top_k: 20

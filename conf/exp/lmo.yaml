@@ -16,7 +16,6 @@ data:
 test:
   root: ${data.root}
   split: test
-  refine: rgb
   infer:                 # as conf/detect.yaml's infer group
     score_threshold: 0.3
     top_k: 20

@@ -56,7 +56,6 @@ train:
 test:
   root: ${data.root}
   split: test
-  refine: rgb
   infer:
     score_threshold: 0.3
     top_k: 20

@@ -20,6 +20,7 @@ from enum import IntEnum
 
 import kornia
 import torch
+import torch.nn.functional as F
 from kornia.geometry.conversions import vector_to_skew_symmetric_matrix
 from torch import Tensor
 
@@ -70,11 +71,11 @@ class HypothesisRenders:
     depth: Tensor
 
 
-def check_hypotheses(K, R, t, obj_ids, image_size: tuple[int, int], renderer: Renderer):
+def check_hypotheses(K, R, t, obj_ids, image_size: tuple[int, int]):
     """Validate one image's hypotheses and return ``(K (3, 3), R (N, 3, 3), t (N, 3), obj_ids list)``
-    with K, R, t float64. ``image_size`` is (H, W) of the image the poses refer to; the renderer must
-    render at that size. Rotations within ``ROTATION_TOLERANCE`` of orthonormal (BOP's ground truth is
-    rounded to a few digits) are projected onto the nearest rotation."""
+    with K, R, t float64. ``image_size`` is (H, W) of the image the poses refer to. Rotations within
+    ``ROTATION_TOLERANCE`` of orthonormal (BOP's ground truth is rounded to a few digits) are projected onto
+    the nearest rotation."""
     K = check_intrinsics(torch.as_tensor(K, dtype=torch.float64))
     if len(K) != 1:
         raise ValueError(f"K must be a single (3, 3) intrinsics matrix for one image, got {tuple(K.shape)}")
@@ -89,12 +90,8 @@ def check_hypotheses(K, R, t, obj_ids, image_size: tuple[int, int], renderer: Re
     R = nearest_rotation(check_rotation(R, atol=ROTATION_TOLERANCE))
     if not torch.isfinite(t).all():
         raise ValueError("t has non-finite entries")
-    height, width = image_size
-    if (renderer.height, renderer.width) != (height, width):
-        raise ValueError(
-            f"renderer renders {renderer.width}x{renderer.height} but the image is {width}x{height}; "
-            "create the Renderer at the image size (or call renderer.resize)"
-        )
+    if len(image_size) != 2 or min(image_size) < 1:
+        raise ValueError(f"image_size must be (H, W), got {image_size}")
     return K[0], R, t, obj_ids
 
 
@@ -144,27 +141,54 @@ def render_hypotheses(
     return HypothesisRenders(torch.stack(masks), torch.stack(depths))
 
 
-def silhouette_contour(masks: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Inner contour pixels of silhouettes, their outward 2D normals and their distance to the edge.
+def contour_mask(masks: Tensor) -> Tensor:
+    """Inner contour pixels (N, H, W) bool of silhouettes (N, H, W) bool: silhouette pixels with a 4-neighbour
+    outside it. The image border is not a contour (the object continues beyond it): outside counts as inside."""
+    inside = F.pad(masks[:, None].float(), (1, 1, 1, 1), value=1.0)[:, 0] > 0.5
+    eroded = inside[:, :-2, 1:-1] & inside[:, 2:, 1:-1] & inside[:, 1:-1, :-2] & inside[:, 1:-1, 2:]
+    return masks & ~eroded
 
-    masks: (N, H, W) bool. Returns
-    - contour (N, H, W) bool: silhouette pixels with a 4-neighbour outside it (the image border is not a
-      contour: the object continues beyond it);
-    - normals (N, 2, H, W) float32 unit (du, dv) pointing out of the silhouette (zero where undefined);
-    - edge_offset (N, H, W) float32: pixels from the pixel centre along the normal to the sub-pixel edge,
-      where the Gaussian-smoothed mask crosses 1/2 (first order; about 0.5 on a straight edge). The
-      scene's edges are located to sub-pixel precision too, so a half-pixel offset would bias the depth.
+
+# The smoothed silhouette (5x5 Gaussian, sigma 1) and Kornia's normalised Sobel gradient of it are linear in
+# the mask: their weights over a 7x7 window, read off the impulse response of the same Kornia filters.
+_WINDOW = 3  # half side of the window
+
+
+def _smoothing_weights() -> Tensor:
+    """(3, 7, 7): weights of the smoothed mask, its d/du and d/dv at the window's centre."""
+    side = 4 * _WINDOW + 1
+    impulse = torch.zeros(1, 1, side, side)
+    impulse[..., 2 * _WINDOW, 2 * _WINDOW] = 1.0
+    smooth = kornia.filters.gaussian_blur2d(impulse, (5, 5), (1.0, 1.0))
+    gradient = kornia.filters.spatial_gradient(smooth)[0, 0]  # (2, side, side)
+    responses = torch.cat([smooth[0], gradient])  # (3, side, side), centred on the impulse
+    window = slice(_WINDOW, 3 * _WINDOW + 1)
+    return responses[:, window, window].flip(-1, -2)  # response at p of a pixel at q is weight(q - p) flipped
+
+
+_SMOOTHING_WEIGHTS = _smoothing_weights()
+
+
+def contour_geometry(masks: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
+    """Outward 2D normals and sub-pixel edge offsets of silhouettes at flat pixel indices, computed there only.
+
+    masks: (N, H, W) bool; index: (N, M) long into H * W. Returns normals (N, M, 2) float64 unit (du, dv)
+    pointing out of the silhouette (zero where undefined) and edge_offset (N, M) float64: pixels from the
+    pixel centre along the normal to the sub-pixel edge, where the Gaussian-smoothed mask crosses 1/2
+    (first order; about 0.5 on a straight edge; clamped to [0, 1.5]). The scene's edges are located to
+    sub-pixel precision too, so a half-pixel offset would bias the depth. The border is replicated.
     """
-    mask = masks[:, None].float()
-    cross = torch.tensor([[0.0, 1.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, 0.0]])
-    # geodesic border: pixels outside the image are ignored, so a silhouette cut by the border keeps its cut.
-    eroded = kornia.morphology.erosion(mask, cross, border_type="geodesic")
-    contour = (mask - eroded)[:, 0] > 0.5
-    smooth = kornia.filters.gaussian_blur2d(mask, (5, 5), (1.0, 1.0), border_type="replicate")
-    gradient = kornia.filters.spatial_gradient(smooth)[:, 0]  # (N, 2, H, W), points into the silhouette
-    length = torch.hypot(gradient[:, 0], gradient[:, 1]).clamp(min=1e-6)
-    edge_offset = ((smooth[:, 0] - 0.5) / length).clamp(0.0, 1.5)
-    return contour, -gradient / length[:, None], edge_offset
+    n, width = len(masks), masks.shape[-1]
+    padded = F.pad(masks[:, None].float(), (_WINDOW,) * 4, mode="replicate")[:, 0]  # (N, H + 6, W + 6)
+    steps = torch.arange(-_WINDOW, _WINDOW + 1)
+    rows = (index // width + _WINDOW)[..., None, None] + steps[:, None]  # (N, M, 7, 1)
+    cols = (index % width + _WINDOW)[..., None, None] + steps[None, :]  # (N, M, 1, 7)
+    batch = torch.arange(n)[:, None, None, None]
+    windows = padded[batch, rows, cols]  # (N, M, 7, 7)
+    smooth, du, dv = torch.einsum("nmij,cij->cnm", windows, _SMOOTHING_WEIGHTS).double()
+    length = torch.hypot(du, dv).clamp(min=1e-6)  # the gradient points into the silhouette
+    edge_offset = ((smooth - 0.5) / length).clamp(0.0, 1.5)
+    return -torch.stack([du, dv], -1) / length[..., None], edge_offset
 
 
 def sample_pixels(mask: Tensor, n_points: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
@@ -213,3 +237,20 @@ def reset_failed(
     status[(status == RefineStatus.OK) & ~(finite & ahead)] = RefineStatus.DIVERGED
     failed = status != RefineStatus.OK
     return torch.where(failed[:, None, None], R0, result_R), torch.where(failed[:, None], t0, result_t)
+
+
+def contour_samples(
+    renders: HypothesisRenders, K: Tensor, R: Tensor, t: Tensor, n_points: int, generator: torch.Generator
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Up to ``n_points`` silhouette contour points of each render, lifted onto the model surface.
+
+    Returns X (N, M, 3) model points at the sub-pixel edge, tips (N, M, 3) model points one pixel along the
+    outward normal at the same depth, and valid (N, M) bool (False for padding).
+    """
+    uv, index, valid = sample_pixels(contour_mask(renders.masks), n_points, generator)
+    normal, offset = contour_geometry(renders.masks, index)
+    depth = renders.depth.reshape(len(index), -1).gather(1, index).double()
+    valid &= depth > 0
+    depth = torch.where(valid, depth, 1.0)  # padding gets a finite, unused point
+    edge_uv = uv + offset[..., None] * normal
+    return lift_to_model(edge_uv, depth, K, R, t), lift_to_model(edge_uv + normal, depth, K, R, t), valid

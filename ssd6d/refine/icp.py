@@ -8,8 +8,8 @@ occluder in front of the object (much nearer than the model point) or a hole in 
 the pose; the gap shrinks geometrically over the iterations. The point-to-plane error
 ``r = n . (R X + t - q)`` is linearised in the update ``(omega, v)`` of ``hypotheses.apply_pose_update``,
 ``r' ~ r + omega . ((p - t) x n) + n . v``, and the 6x6 normal equations of all hypotheses are solved in
-one batched ``torch.linalg.solve``. The silhouettes are re-rendered each round (the visible surface
-changes with the pose).
+one batched ``torch.linalg.solve``. The model points are the visible surface samples of each hypothesis's
+nearest view template (``templates``), re-selected every round as the visible surface changes with the pose.
 
 Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; depth (H, W) camera z, 0 = no measurement.
 """
@@ -24,18 +24,16 @@ import torch
 from torch import Tensor
 
 from ssd6d.geometry.camera import project_points, transform_points
+from ssd6d.refine.config import RgbdRefineConfig
 from ssd6d.refine.hypotheses import (
     RefineResult,
     RefineStatus,
     apply_pose_update,
     check_depth,
     check_hypotheses,
-    lift_to_model,
-    render_hypotheses,
     reset_failed,
-    sample_pixels,
 )
-from ssd6d.render.renderer import Renderer
+from ssd6d.refine.templates import Templates
 
 _MIN_Z = 1e-3  # metres
 _RIDGE = 1e-9  # relative Tikhonov term of the 6x6 systems (see robust_lm)
@@ -82,7 +80,7 @@ def depth_surface(
     return DepthSurface(points, torch.nan_to_num(normals), valid)
 
 
-def _pixel_index(p: Tensor, K: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
+def pixel_index(p: Tensor, K: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
     """Nearest pixel (flat index (N, M)) of camera points p (N, M, 3) and whether it is in the image."""
     in_front = p[..., 2] > _MIN_Z
     p = torch.cat([p[..., :2], p[..., 2:].clamp(min=_MIN_Z)], dim=-1)
@@ -104,42 +102,39 @@ def point_to_plane_step(p: Tensor, q: Tensor, n: Tensor, t: Tensor, weight: Tens
     return -torch.linalg.solve(A + ridge[:, None, None] * torch.eye(6, dtype=A.dtype), b)
 
 
+def scene_surface(depth: Tensor, K: Tensor, max_depth_jump: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The scene's points (H * W, 3), normals (H * W, 3) and valid (H * W,) from its depth map (H, W)."""
+    surface = depth_surface(depth[None], K, max_depth_jump)
+    return surface.points[0].reshape(-1, 3), surface.normals[0].reshape(-1, 3), surface.valid[0].reshape(-1)
+
+
 def refine_rgbd(
     depth: Tensor,
     K: Tensor,
     R: Tensor,
     t: Tensor,
     obj_ids: Sequence[int],
-    renderer: Renderer,
-    *,
-    n_rounds: int = 4,
-    n_iters: int = 10,
-    n_points: int = 500,
-    depth_gap: tuple[float, float] = (0.05, 0.01),
+    templates: Templates,
+    config: RgbdRefineConfig = RgbdRefineConfig(),
     max_depth_jump: float = 0.01,
-    min_correspondences: int = 30,
-    seed: int = 0,
+    scene: tuple[Tensor, Tensor, Tensor] | None = None,
 ) -> RefineResult:
     """Refine all hypotheses of one depth image together by projective point-to-plane ICP.
 
     Args:
         depth: (H, W) metres, 0 = no measurement. K: (3, 3). R: (N, 3, 3), t: (N, 3) metres.
-        obj_ids: N object ids of ``renderer`` (rendering H x W).
-        n_rounds: silhouette renders (new model points); each is followed by ``n_iters`` ICP iterations.
-        n_points: model points per hypothesis.
-        depth_gap: (first, last) largest |model z - scene z| of a kept correspondence, metres, geometric
-            in between: the first must cover the initial error, the last rejects occluders and clutter.
-        max_depth_jump: see ``depth_surface``.
-        min_correspondences: a hypothesis with fewer kept correspondences in any iteration stops and is
-            returned unchanged, flagged FEW_CORRESPONDENCES (OUTSIDE_IMAGE when its first render has
-            fewer pixels than this).
-        seed: model point sampling seed.
+        obj_ids: N object ids of ``templates``. config: see ``RgbdRefineConfig``; a hypothesis with fewer
+            than ``min_correspondences`` kept correspondences in any iteration stops and is returned
+            unchanged, flagged FEW_CORRESPONDENCES (OUTSIDE_IMAGE when fewer of its points than that project
+            into the image at the start). max_depth_jump: see ``depth_surface``.
+        scene: precomputed ``scene_surface(depth, K, max_depth_jump)`` (e.g. shared with ``verify_rgbd``).
     Returns:
         RefineResult; residual is the RMS point-to-plane distance (metres) of the last iteration's
         correspondences.
     """
     depth = check_depth(depth)
-    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(depth.shape), renderer)
+    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(depth.shape))
+    c = config
     n = len(obj_ids)
     status = torch.full((n,), RefineStatus.OK, dtype=torch.long)
     n_correspondences = torch.zeros(n, dtype=torch.long)
@@ -147,30 +142,21 @@ def refine_rgbd(
     if n == 0:
         return RefineResult(R, t, status, n_correspondences, residual)
     height, width = depth.shape
-    surface = depth_surface(depth[None], K, max_depth_jump)
-    scene_points = surface.points[0].reshape(-1, 3)
-    scene_normals = surface.normals[0].reshape(-1, 3)
-    scene_valid = surface.valid[0].reshape(-1)
-    generator = torch.Generator().manual_seed(seed)
+    scene_points, scene_normals, scene_valid = scene or scene_surface(depth, K, max_depth_jump)
     R0, t0 = R, t
-    total = n_rounds * n_iters
+    total = c.n_rounds * c.n_iters
     for step in range(total):
-        if step % n_iters == 0:
-            renders = render_hypotheses(renderer, obj_ids, R, t, K)
-            uv, index, point_valid = sample_pixels(renders.masks & (renders.depth > 0), n_points, generator)
-            if step == 0:
-                status[point_valid.sum(1) < min_correspondences] = RefineStatus.OUTSIDE_IMAGE
-            model_depth = torch.where(
-                point_valid, renders.depth.reshape(n, -1).gather(1, index).double(), 1.0
-            )
-            X = lift_to_model(uv, model_depth, K, R, t)
-        gap = depth_gap[0] * (depth_gap[1] / depth_gap[0]) ** (step / max(total - 1, 1))
+        if step % c.n_iters == 0:
+            X, _, point_valid = templates.surface(obj_ids, R, t)
+        gap = c.depth_gap[0] * (c.depth_gap[1] / c.depth_gap[0]) ** (step / max(total - 1, 1))
         p = transform_points(R, t, X)
-        pixel, inside = _pixel_index(p, K, height, width)
+        pixel, inside = pixel_index(p, K, height, width)
+        if step == 0:
+            status[(point_valid & inside).sum(1) < c.min_correspondences] = RefineStatus.OUTSIDE_IMAGE
         q, normal = scene_points[pixel], scene_normals[pixel]
         kept = point_valid & inside & scene_valid[pixel] & ((p[..., 2] - q[..., 2]).abs() < gap)
         count = kept.sum(1)
-        status[(status == RefineStatus.OK) & (count < min_correspondences)] = RefineStatus.FEW_CORRESPONDENCES
+        status[(status == RefineStatus.OK) & (count < c.min_correspondences)] = RefineStatus.FEW_CORRESPONDENCES
         active = status == RefineStatus.OK
         kept &= active[:, None]
         R, t = apply_pose_update(R, t, point_to_plane_step(p, q, normal, t, kept.double()))

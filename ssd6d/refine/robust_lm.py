@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import torch
 import torch._dynamo
+from kornia.geometry.conversions import vector_to_skew_symmetric_matrix
 from torch import Tensor
 from torch.func import jacfwd
 
@@ -67,7 +68,10 @@ def robust_lm(
         precision = valid.sum(1, keepdim=True) / torch.as_tensor(sigma, dtype=R.dtype) ** 2
 
     def residual_of_shared_update(delta: Tensor, R0: Tensor, t0: Tensor):
-        r = residual_fn(*apply_pose_update(R0, t0, delta.expand(len(R0), 6)), *data)
+        # The update to first order, (I + [omega]x) R: the same derivative at delta = 0 as apply_pose_update,
+        # without differentiating a matrix exponential under forward-mode AD.
+        R_first_order = R0 + vector_to_skew_symmetric_matrix(delta[None, :3]) @ R0
+        r = residual_fn(R_first_order, t0 + delta[3:], *data)
         return r, r
 
     jacobian = jacfwd(residual_of_shared_update, has_aux=True)

@@ -7,22 +7,19 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; see ``hypothese
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 from torch import Tensor
 
+from ssd6d.refine.config import RefineConfig
 from ssd6d.refine.contour import refine_rgb
 from ssd6d.refine.edges import image_edges
-from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_image
-from ssd6d.refine.icp import refine_rgbd
+from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_depth, check_image
+from ssd6d.refine.icp import refine_rgbd, scene_surface
+from ssd6d.refine.templates import Templates
 from ssd6d.refine.verify import verify_rgb, verify_rgbd
-from ssd6d.render.renderer import Renderer
-
-REFINE_MODES = ("none", "rgb", "rgbd")
-VERIFY_MODES = ("rgb", "rgbd")
 
 
 @dataclass
@@ -65,58 +62,54 @@ def refine_and_select(
     R: Tensor,
     t: Tensor,
     obj_ids: Sequence[int],
-    renderer: Renderer,
-    *,
-    refine: str = "rgb",
+    templates: Templates,
+    config: RefineConfig = RefineConfig(),
     depth: Tensor | None = None,
-    verify: str | None = None,
-    refine_options: Mapping[str, Any] | None = None,
-    keep_input: bool = True,
 ) -> Selection:
-    """Refine (``refine`` = "none", "rgb" or "rgbd"), score and select hypothesis pools.
+    """Refine (``config.mode`` none, rgb or rgbd), score (``config.verify``) and select hypothesis pools.
 
     Args:
         image: (3, H, W) RGB in [0, 1]. K: (3, 3). R: (N, P, 3, 3), t: (N, P, 3): P hypotheses for each of
-            N detections. obj_ids: N object ids (one per detection). renderer: renders H x W.
-        depth: (H, W) metres, required by refine="rgbd" or verify="rgbd".
-        verify: "rgb" or "rgbd"; default "rgbd" when depth is given, else "rgb".
-        refine_options: keyword arguments for ``refine_rgb`` / ``refine_rgbd``.
-        keep_input: score the input poses too and keep, per hypothesis, the refined pose only where it
-            scores at least as well (a refinement pulled onto clutter is undone; costs one more render
-            per hypothesis).
+            N detections. obj_ids: N object ids (one per detection) of ``templates``.
+        config: ``RefineConfig``; with ``keep_input`` the input poses are scored too and each hypothesis keeps
+            its refined pose only where that scores at least as well (a refinement pulled onto clutter is
+            undone).
+        depth: (H, W) metres, required by mode or verify "rgbd".
     Returns:
         Selection. A hypothesis whose refinement failed keeps its input pose and flag and competes with
         its verification score like the others.
     """
-    if refine not in REFINE_MODES:
-        raise ValueError(f"refine must be one of {REFINE_MODES}, got {refine!r}")
-    verify = verify or ("rgbd" if depth is not None else "rgb")
-    if verify not in VERIFY_MODES:
-        raise ValueError(f"verify must be one of {VERIFY_MODES}, got {verify!r}")
-    if depth is None and "rgbd" in (refine, verify):
-        raise ValueError(f"refine={refine!r}, verify={verify!r} needs a depth map, got depth=None")
+    mode = config.mode
+    verify = config.verify or ("rgbd" if depth is not None else "rgb")
+    if depth is None and "rgbd" in (mode, verify):
+        raise ValueError(f"refine mode {mode!r}, verify {verify!r} needs a depth map, got depth=None")
     R, t, obj_ids = _check_pool(R, t, obj_ids)
     n, p = R.shape[:2]
     flat_ids = [obj_id for obj_id in obj_ids for _ in range(p)]
     flat_R, flat_t = R.reshape(n * p, 3, 3), t.reshape(n * p, 3)
     image = check_image(image)
-    edges = image_edges(image) if "rgb" in (refine, verify) else None
-    options = dict(refine_options or {})
-    if refine == "rgb":
-        refined = refine_rgb(image, K, flat_R, flat_t, flat_ids, renderer, edges=edges, **options)
-    elif refine == "rgbd":
-        refined = refine_rgbd(depth, K, flat_R, flat_t, flat_ids, renderer, **options)
+    # the scene's edges and depth surface are computed once and shared by refinement and both verifications
+    edges = image_edges(image, config.edge_sigma) if "rgb" in (mode, verify) else None
+    scene = None
+    if "rgbd" in (mode, verify):
+        depth = check_depth(depth)
+        scene = scene_surface(depth, torch.as_tensor(K, dtype=torch.float64).reshape(3, 3), config.max_depth_jump)
+    if mode == "rgb":
+        refined = refine_rgb(image, K, flat_R, flat_t, flat_ids, templates, config.rgb, edges=edges)
+    elif mode == "rgbd":
+        refined = refine_rgbd(depth, K, flat_R, flat_t, flat_ids, templates, config.rgbd, config.max_depth_jump,
+                              scene)
     else:
         zeros = torch.zeros(n * p, dtype=torch.long)
         refined = RefineResult(flat_R, flat_t, zeros + RefineStatus.OK, zeros, zeros.double())
 
     def scores(R_: Tensor, t_: Tensor) -> Tensor:
         if verify == "rgb":
-            return verify_rgb(image, K, R_, t_, flat_ids, renderer, edges=edges)
-        return verify_rgbd(depth, K, R_, t_, flat_ids, renderer)
+            return verify_rgb(image, K, R_, t_, flat_ids, templates, config.scores, edges=edges)
+        return verify_rgbd(depth, K, R_, t_, flat_ids, templates, config.scores, config.max_depth_jump, scene)
 
     score = scores(refined.R, refined.t)
-    if keep_input and refine != "none":
+    if config.keep_input and mode != "none":
         input_score = scores(flat_R, flat_t)
         worse = input_score > score
         refined.R = torch.where(worse[:, None, None], flat_R, refined.R)

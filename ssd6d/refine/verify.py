@@ -1,16 +1,19 @@
-"""Verification scores of pose hypotheses: how well a rendered hypothesis explains the image.
+"""Verification scores of pose hypotheses: how well a hypothesis explains the image.
 
-- RGB: at every contour pixel of the rendered silhouette, ``|cos|`` of the angle between the contour's
-  2D normal and the scene's gradient direction, times the scene gradient magnitude saturated at
-  ``full_magnitude`` (``min(m / full_magnitude, 1)``); the score is the mean over the contour. Weighting
-  by magnitude makes a contour on flat background score ~0, and on textured background, whose edges
-  are strong but randomly oriented, the mean ``|cos|`` is ~2/pi = 0.64 instead of ~1 on the true outline.
-- RGB-D: over the rendered silhouette, the mean ``|n_rendered . n_scene|`` of the normals of the
-  rendered and the scene depth maps, counting 0 where the scene depth is missing, has no reliable normal
-  or differs from the rendered depth by more than ``max_depth_gap`` (a hypothesis floating in front of a
-  wall of the same orientation must not score 1).
+Both score each hypothesis's nearest view template (``templates``) under its pose, so nothing is rendered:
+- RGB: at every contour point that projects into the image, ``|cos|`` of the angle between the contour's
+  2D normal and the scene's gradient direction (bilinear at the projected sub-pixel edge), times the
+  scene gradient magnitude saturated at ``full_magnitude`` (``min(m / full_magnitude, 1)``); the score is
+  the mean over those points. Weighting by magnitude makes a contour on flat background score ~0, and on
+  textured background, whose edges are strong but randomly oriented, the mean ``|cos|`` is ~2/pi = 0.64
+  instead of ~1 on the true outline.
+- RGB-D: over the visible surface points that project into the image, the mean ``|n_model . n_scene|`` of
+  the rotated template normal and the scene depth map's normal, counting 0 where the scene depth is
+  missing or differs from the point's depth by more than ``max_depth_gap`` (a hypothesis floating in front
+  of a wall of the same orientation must not score 1); points on depth discontinuities of the scene (no
+  reliable normal) are left out.
 
-Both are in [0, 1] (higher is better), 0 for a hypothesis that renders nothing inside the image.
+Both are in [0, 1] (higher is better), 0 for a hypothesis with no point inside the image.
 Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; see ``hypotheses``.
 """
 
@@ -18,24 +21,22 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch
+import torch.nn.functional as F
 from torch import Tensor
 
-from ssd6d.refine.edges import EdgeMap, image_edges
-from ssd6d.refine.hypotheses import (
-    check_depth,
-    check_hypotheses,
-    check_image,
-    render_hypotheses,
-    silhouette_contour,
-)
-from ssd6d.refine.icp import depth_surface
-from ssd6d.render.renderer import Renderer
+from ssd6d.geometry.camera import transform_points
+from ssd6d.refine.config import VerifyConfig
+from ssd6d.refine.contour import MIN_Z, points_in_image, project_model_points
+from ssd6d.refine.edges import EdgeMap, image_edges, sample_edge_map
+from ssd6d.refine.hypotheses import check_depth, check_hypotheses, check_image
+from ssd6d.refine.icp import pixel_index, scene_surface
+from ssd6d.refine.templates import Templates
 
 
 def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
-    """Mean (N,) float64 of values (N, H, W) over mask (N, H, W) bool; 0 for an empty mask."""
-    total = (values.double() * mask).flatten(1).sum(1)
-    return total / mask.flatten(1).sum(1).clamp(min=1)
+    """Mean (N,) float64 of values (N, M) over mask (N, M) bool; 0 for an empty mask."""
+    return (values.double() * mask).sum(1) / mask.sum(1).clamp(min=1)
 
 
 def verify_rgb(
@@ -44,23 +45,26 @@ def verify_rgb(
     R: Tensor,
     t: Tensor,
     obj_ids: Sequence[int],
-    renderer: Renderer,
-    *,
-    full_magnitude: float = 0.05,
-    edge_sigma: float = 1.0,
+    templates: Templates,
+    config: VerifyConfig = VerifyConfig(),
     edges: EdgeMap | None = None,
+    edge_sigma: float = 1.0,
 ) -> Tensor:
     """RGB contour-orientation score (N,) float64 in [0, 1] of hypotheses R (N, 3, 3), t (N, 3) in image
-    (3, H, W); see the module docstring. full_magnitude: ``image_edges`` magnitude that counts fully
-    (0.05 is a ~15 % contrast step). edges: precomputed ``image_edges(image, edge_sigma)``."""
+    (3, H, W); see the module docstring. edges: precomputed ``image_edges(image, edge_sigma)``."""
     image = check_image(image)
-    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(image.shape[1:]), renderer)
+    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(image.shape[1:]))
+    if not obj_ids:
+        return torch.zeros(0, dtype=torch.float64)
     edges = edges if edges is not None else image_edges(image, edge_sigma)
-    renders = render_hypotheses(renderer, obj_ids, R, t, K)
-    contour, normals, _ = silhouette_contour(renders.masks)
-    abs_cos = (normals * edges.direction[None]).sum(1).abs()  # (N, H, W)
-    strength = (edges.magnitude / full_magnitude).clamp(max=1.0)[None]
-    return _masked_mean(abs_cos * strength, contour)
+    X, tips, valid = templates.contour(obj_ids, R, t)
+    uv = project_model_points(R, t, X, K)
+    normals = F.normalize(project_model_points(R, t, tips, K) - uv, dim=-1, eps=1e-12)
+    inside = points_in_image(uv, valid & (transform_points(R, t, X)[..., 2] > MIN_Z), tuple(image.shape[1:]))
+    magnitude, direction = sample_edge_map(edges, uv)
+    abs_cos = (direction.double() * normals).sum(-1).abs()
+    strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
+    return _masked_mean(abs_cos * strength, inside)
 
 
 def verify_rgbd(
@@ -69,19 +73,26 @@ def verify_rgbd(
     R: Tensor,
     t: Tensor,
     obj_ids: Sequence[int],
-    renderer: Renderer,
-    *,
-    max_depth_gap: float = 0.02,
+    templates: Templates,
+    config: VerifyConfig = VerifyConfig(),
     max_depth_jump: float = 0.01,
+    scene: tuple[Tensor, Tensor, Tensor] | None = None,
 ) -> Tensor:
     """RGB-D normal-agreement score (N,) float64 in [0, 1] of hypotheses R (N, 3, 3), t (N, 3) against the
-    depth map (H, W) (metres, 0 = missing); see the module docstring. max_depth_jump: ``depth_surface``."""
+    depth map (H, W) (metres, 0 = missing); see the module docstring. max_depth_jump: ``depth_surface``;
+    scene: precomputed ``icp.scene_surface(depth, K, max_depth_jump)``."""
     depth = check_depth(depth)
-    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(depth.shape), renderer)
-    renders = render_hypotheses(renderer, obj_ids, R, t, K)
-    scene = depth_surface(depth[None], K, max_depth_jump)
-    rendered = depth_surface(renders.depth, K, max_depth_jump)
-    agreement = (rendered.normals * scene.normals).sum(-1).abs()  # (N, H, W)
-    close = (renders.depth - depth[None]).abs() < max_depth_gap
-    support = renders.masks & rendered.valid  # the rendered silhouette, where its own normal is defined
-    return _masked_mean(agreement * (scene.valid & close), support)
+    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(depth.shape))
+    if not obj_ids:
+        return torch.zeros(0, dtype=torch.float64)
+    _, scene_normals, scene_valid = scene or scene_surface(depth, K, max_depth_jump)
+    X, normals, valid = templates.surface(obj_ids, R, t)
+    p = transform_points(R, t, X)
+    pixel, inside = pixel_index(p, K, *depth.shape)
+    agreement = ((normals @ R.transpose(1, 2)) * scene_normals[pixel]).sum(-1).abs()
+    scene_depth = depth.reshape(-1)[pixel].double()
+    close = (p[..., 2] - scene_depth).abs() < config.max_depth_gap
+    # A point on a measured pixel without a reliable normal sits at a depth discontinuity of the scene (its
+    # own outline, most often): it says nothing either way and is left out; missing depth counts as 0.
+    at_discontinuity = (scene_depth > 0) & ~scene_valid[pixel]
+    return _masked_mean(agreement * (scene_valid[pixel] & close), valid & inside & ~at_discontinuity)

@@ -351,7 +351,8 @@ class Renderer:
         self.open()
         self._check_process()
         self._set_camera(K)
-        self._set_light(light if light is not None else LightSpec())
+        if rgb:  # depth and masks need no light
+            self._set_light(light if light is not None else LightSpec())
         nodes = self._place_instances(obj_ids, gl_pose_from_cv(R, t))
         try:
             return self._render_passes(nodes, rgb)
@@ -434,6 +435,11 @@ class Renderer:
         if with_rgb:
             color, _ = self._gl.render(self._scene, flags=no_cull)
             rgb = color.astype(np.float32) / 255.0
+        elif len(nodes) == 1:  # one instance, no colour: its depth pass is everything (a quarter of the cost)
+            depth = self._gl.render(self._scene, flags=flags.SEG | flags.DEPTH_ONLY | no_cull,
+                                    seg_node_map={nodes[0]: (255, 255, 255)})
+            mask = depth[None] > 0
+            return RenderResult(None, np.ascontiguousarray(depth, dtype=np.float32), mask, mask.copy())
         seg_map = {node: _seg_color(i + 1) for i, node in enumerate(nodes)}
         labels_rgb, depth = self._gl.render(self._scene, flags=flags.SEG | no_cull, seg_node_map=seg_map)
         labels = labels_rgb.astype(np.int64) @ np.array([1, 256, 65536])

@@ -2,9 +2,9 @@
 
 import pytest
 
-from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, SceneMaker
+from refine.refine_scenes import OBJ_IDS, SceneMaker
 from ssd6d.data.bop import load_models
-from ssd6d.render.renderer import Renderer
+from ssd6d.refine import TemplateConfig, Templates
 
 
 @pytest.fixture(scope="session")
@@ -13,9 +13,10 @@ def eval_models(lmo_dir):
 
 
 @pytest.fixture(scope="session")
-def refine_renderer(eval_models):
-    with Renderer({k: m.mesh for k, m in eval_models.items()}, WIDTH, HEIGHT) as renderer:
-        yield renderer
+def refine_templates(eval_models):
+    """The refiners' view templates of the decimated meshes, from the user cache (content-addressed: ~10 s per
+    object the first time)."""
+    return Templates.build({k: m.mesh for k, m in eval_models.items()}, TemplateConfig())
 
 
 @pytest.fixture(scope="session")

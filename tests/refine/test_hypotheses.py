@@ -13,8 +13,9 @@ from ssd6d.refine.hypotheses import (
     lift_to_model,
     nearest_rotation,
     render_hypotheses,
+    contour_geometry,
+    contour_mask,
     sample_pixels,
-    silhouette_contour,
 )
 from ssd6d.render.renderer import Renderer
 
@@ -27,16 +28,21 @@ def disc_mask(centre=(55.3, 41.8), radius=20.4) -> torch.Tensor:
     return (((u - centre[0]) ** 2 + (v - centre[1]) ** 2) < radius**2)[None]
 
 
+def silhouette_contour(masks):
+    """Every contour pixel of each mask (a single mask here): flat indices (N, M), normals, edge offsets."""
+    index = contour_mask(masks).reshape(len(masks), -1).nonzero()[:, 1][None]
+    return (index, *contour_geometry(masks, index))
+
+
 def test_silhouette_contour_of_a_disc_has_radial_normals_and_subpixel_edges():
     centre, radius = torch.tensor([55.3, 41.8]), 20.4
-    contour, normals, edge_offset = silhouette_contour(disc_mask())
-    v, u = contour[0].nonzero(as_tuple=True)
-    uv = torch.stack([u, v], -1).double()
+    index, normals, edge_offset = silhouette_contour(disc_mask())
+    uv = torch.stack([index[0] % W, index[0] // W], -1).double()
     radial = torch.nn.functional.normalize(uv - centre, dim=-1)
-    n = normals[0][:, v, u].T.double()
+    n = normals[0]
     cosine = (n * radial).sum(-1)  # a rasterised circle's normals wobble by a few degrees
     assert cosine.min() > np.cos(np.radians(15)) and cosine.mean() > np.cos(np.radians(5))
-    edge = uv + edge_offset[0, v, u, None].double() * n
+    edge = uv + edge_offset[0, :, None] * n
     distance = (edge - centre).norm(dim=-1)
     assert (distance - radius).abs().mean() < 0.2 and (distance - radius).abs().max() < 0.6
     assert ((uv - centre).norm(dim=-1) < radius).all()  # inner contour: pixels of the silhouette
@@ -45,9 +51,10 @@ def test_silhouette_contour_of_a_disc_has_radial_normals_and_subpixel_edges():
 def test_silhouette_cut_by_the_image_border_has_no_contour_on_the_border():
     mask = torch.zeros(1, H, W, dtype=torch.bool)
     mask[0, :, : W // 2] = True  # fills the left half, touching three borders
-    contour, normals, _ = silhouette_contour(mask)
-    assert contour[0].nonzero()[:, 1].unique().tolist() == [W // 2 - 1]
-    torch.testing.assert_close(normals[0, :, H // 2, W // 2 - 1], torch.tensor([1.0, 0.0]), atol=1e-5, rtol=0)
+    index, normals, _ = silhouette_contour(mask)
+    assert (index[0] % W).unique().tolist() == [W // 2 - 1]
+    middle = (index[0] == (H // 2) * W + W // 2 - 1).nonzero()[0, 0]
+    torch.testing.assert_close(normals[0, middle], torch.tensor([1.0, 0.0], dtype=torch.float64), atol=1e-5, rtol=0)
 
 
 def test_sample_pixels_draws_distinct_mask_pixels_and_pads():
@@ -98,13 +105,12 @@ def test_nearest_rotation_projects_rounded_rotations():
 
 
 def test_check_hypotheses_errors():
-    with Renderer({1: trimesh.creation.box(extents=(0.05, 0.05, 0.05))}, W, H) as renderer:
-        pose = (np.eye(3)[None], np.array([[0.0, 0.0, 0.4]]))
-        with pytest.raises(ValueError, match="renderer renders 120x90 but the image is 60x45"):
-            check_hypotheses(K, *pose, [1], (45, 60), renderer)
-        with pytest.raises(ValueError, match=r"single \(3, 3\)"):
-            check_hypotheses(np.stack([K, K]), *pose, [1], (H, W), renderer)
-        with pytest.raises(ValueError, match="non-finite"):
-            check_hypotheses(K, pose[0], np.array([[0.0, np.nan, 0.4]]), [1], (H, W), renderer)
-        with pytest.raises(ValueError, match="not a rotation"):
-            check_hypotheses(K, 1.02 * pose[0], pose[1], [1], (H, W), renderer)
+    pose = (np.eye(3)[None], np.array([[0.0, 0.0, 0.4]]))
+    with pytest.raises(ValueError, match=r"single \(3, 3\)"):
+        check_hypotheses(np.stack([K, K]), *pose, [1], (H, W))
+    with pytest.raises(ValueError, match="non-finite"):
+        check_hypotheses(K, pose[0], np.array([[0.0, np.nan, 0.4]]), [1], (H, W))
+    with pytest.raises(ValueError, match="not a rotation"):
+        check_hypotheses(K, 1.02 * pose[0], pose[1], [1], (H, W))
+    with pytest.raises(ValueError, match="for 2 obj_ids"):
+        check_hypotheses(K, *pose, [1, 2], (H, W))

@@ -50,7 +50,7 @@ def punch_holes(depth: torch.Tensor, count: int, size: int, generator: torch.Gen
     return depth
 
 
-def icp_cases(make_scene, renderer, models, seed, n_scenes, per_scene, noise=0.0, occluder=False, holes=0):
+def icp_cases(make_scene, templates, models, seed, n_scenes, per_scene, noise=0.0, occluder=False, holes=0):
     rng = np.random.default_rng(seed)
     noise_rng = torch.Generator().manual_seed(seed)
     before, after, status = [], [], []
@@ -60,7 +60,7 @@ def icp_cases(make_scene, renderer, models, seed, n_scenes, per_scene, noise=0.0
         depth = torch.where(depth > 0, depth + noise * torch.randn(depth.shape, generator=noise_rng), 0.0)
         depth = punch_holes(depth, holes, 8, noise_rng)
         R0, t0 = perturb(rng, scene.R, scene.t, per_scene)
-        result = refine_rgbd(depth, K, R0, t0, [scene.obj_id] * per_scene, renderer)
+        result = refine_rgbd(depth, K, R0, t0, [scene.obj_id] * per_scene, templates)
         points = models[scene.obj_id].mesh.vertices
         before.append(add(R0, t0, scene.R, scene.t, points))
         after.append(add(result.R, result.t, scene.R, scene.t, points))
@@ -68,20 +68,20 @@ def icp_cases(make_scene, renderer, models, seed, n_scenes, per_scene, noise=0.0
     return torch.cat(before), torch.cat(after), torch.cat(status)
 
 
-def test_refine_rgbd_converges_on_noiseless_depth(make_scene, refine_renderer, eval_models):
+def test_refine_rgbd_converges_on_noiseless_depth(make_scene, refine_templates, eval_models):
     before, after, status = icp_cases(
-        make_scene, refine_renderer, eval_models, seed=0, n_scenes=5, per_scene=4
+        make_scene, refine_templates, eval_models, seed=0, n_scenes=5, per_scene=4
     )
     assert (status == RefineStatus.OK).double().mean() >= 0.9
     assert after.median() < 0.002, after.tolist()
     assert (after < before).double().mean() >= 0.8
 
 
-def test_refine_rgbd_with_noise_occluder_and_holes(make_scene, refine_renderer, eval_models):
+def test_refine_rgbd_with_noise_occluder_and_holes(make_scene, refine_templates, eval_models):
     # 1 mm Gaussian depth noise, a bar halfway to the camera over part of each object, 300 holes of 8 x 8 pixels.
     before, after, _ = icp_cases(
         make_scene,
-        refine_renderer,
+        refine_templates,
         eval_models,
         seed=1,
         n_scenes=5,
@@ -98,15 +98,15 @@ def test_refine_rgbd_with_noise_occluder_and_holes(make_scene, refine_renderer, 
 
 
 @pytest.mark.slow
-def test_refine_rgbd_on_more_scenes(make_scene, refine_renderer, eval_models):
+def test_refine_rgbd_on_more_scenes(make_scene, refine_templates, eval_models):
     before, after, _ = icp_cases(
-        make_scene, refine_renderer, eval_models, seed=2, n_scenes=20, per_scene=4, noise=0.001, occluder=True
+        make_scene, refine_templates, eval_models, seed=2, n_scenes=20, per_scene=4, noise=0.001, occluder=True
     )
     assert (after < before).double().mean() >= 0.75
     assert after.median() < 0.002
 
 
-def test_refine_rgbd_flags_empty_or_missing_depth_and_keeps_the_pose(make_scene, refine_renderer):
+def test_refine_rgbd_flags_empty_or_missing_depth_and_keeps_the_pose(make_scene, refine_templates):
     rng = np.random.default_rng(3)
     scene = make_scene(rng, 6)
     R0, t0 = perturb(rng, scene.R, scene.t, 2)
@@ -114,18 +114,18 @@ def test_refine_rgbd_flags_empty_or_missing_depth_and_keeps_the_pose(make_scene,
     t0 = np.concatenate([t0, [[4.0, 0.0, 0.5]]])  # the last one is far outside the image
     for depth in (torch.zeros(HEIGHT, WIDTH), torch.where(scene.depth < scene.t[2] + 0.05, 0.0, scene.depth)):
         # all zeros; or a hole exactly where the object is (only the table remains, 25 cm behind)
-        result = refine_rgbd(depth, K, R0, t0, [6, 6, 6], refine_renderer)
+        result = refine_rgbd(depth, K, R0, t0, [6, 6, 6], refine_templates)
         assert result.status.tolist() == [RefineStatus.FEW_CORRESPONDENCES] * 2 + [RefineStatus.OUTSIDE_IMAGE]
         torch.testing.assert_close(result.t, torch.as_tensor(t0), rtol=0, atol=0)
         torch.testing.assert_close(result.R, torch.as_tensor(R0), rtol=0, atol=1e-12)
         assert torch.isfinite(result.residual).all()
 
 
-def test_refine_rgbd_bad_input(refine_renderer):
+def test_refine_rgbd_bad_input(refine_templates):
     pose = (np.eye(3)[None], np.array([[0.0, 0.0, 0.4]]))
     with pytest.raises(ValueError, match=">= 0"):
-        refine_rgbd(torch.full((HEIGHT, WIDTH), -1.0), K, *pose, [1], refine_renderer)
+        refine_rgbd(torch.full((HEIGHT, WIDTH), -1.0), K, *pose, [1], refine_templates)
     with pytest.raises(ValueError, match=r"\(H, W\)"):
-        refine_rgbd(torch.zeros(1, HEIGHT, WIDTH), K, *pose, [1], refine_renderer)
-    with pytest.raises(ValueError, match="renderer renders"):
-        refine_rgbd(torch.zeros(HEIGHT // 2, WIDTH // 2), K, *pose, [1], refine_renderer)
+        refine_rgbd(torch.zeros(1, HEIGHT, WIDTH), K, *pose, [1], refine_templates)
+    with pytest.raises(KeyError, match="no templates for object 3"):
+        refine_rgbd(torch.zeros(HEIGHT, WIDTH), K, *pose, [3], refine_templates)

@@ -9,8 +9,7 @@ from refine.refine_scenes import perturb
 
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.eval.pose import add, rotation_error_deg, translation_error
-from ssd6d.refine import refine_and_select, refine_rgb
-from ssd6d.render.renderer import Renderer
+from ssd6d.refine import RefineConfig, TemplateConfig, Templates, refine_and_select, refine_rgb
 
 
 def summary(name, R, t, frames_gt, models):
@@ -35,20 +34,20 @@ def test_real_lmo_refinement_figure(lmo_dir):
     frames = load_frames(lmo_dir)
     rng = np.random.default_rng(0)
     inputs, raw, guarded = [], [], []
-    with Renderer({k: m.mesh for k, m in models.items()}, 640, 480) as renderer:
-        for frame in frames:
-            image, ids = frame.read_rgb(), [g.obj_id for g in frame.instances]
-            Rg = np.stack([g.R for g in frame.instances])
-            tg = np.stack([g.t for g in frame.instances])
-            R0, t0 = zip(*(perturb(rng, g.R, g.t, 1) for g in frame.instances))
-            R0, t0 = np.concatenate(R0), np.concatenate(t0)
-            result = refine_rgb(image, frame.K, R0, t0, ids, renderer)
-            selection = refine_and_select(
-                image, frame.K, R0[:, None], t0[:, None], ids, renderer, refine="rgb"
-            )
-            inputs.append((R0, t0, Rg, tg, ids))
-            raw.append((result.R, result.t))
-            guarded.append((selection.R, selection.t))
+    templates = Templates.build({k: m.mesh for k, m in models.items()}, TemplateConfig())
+    for frame in frames:
+        image, ids = frame.read_rgb(), [g.obj_id for g in frame.instances]
+        Rg = np.stack([g.R for g in frame.instances])
+        tg = np.stack([g.t for g in frame.instances])
+        R0, t0 = zip(*(perturb(rng, g.R, g.t, 1) for g in frame.instances))
+        R0, t0 = np.concatenate(R0), np.concatenate(t0)
+        result = refine_rgb(image, frame.K, R0, t0, ids, templates)
+        selection = refine_and_select(
+            image, frame.K, R0[:, None], t0[:, None], ids, templates, RefineConfig(mode="rgb")
+        )
+        inputs.append((R0, t0, Rg, tg, ids))
+        raw.append((result.R, result.t))
+        guarded.append((selection.R, selection.t))
     Rg = torch.as_tensor(np.concatenate([x[2] for x in inputs]))
     tg = torch.as_tensor(np.concatenate([x[3] for x in inputs]))
     ids = [o for x in inputs for o in x[4]]
@@ -72,4 +71,4 @@ def test_real_lmo_refinement_figure(lmo_dir):
         models,
     )
     assert torch.isfinite(add_after).all()
-    assert after > before + 0.1  # measured: 0.253 -> 0.468 (seed 0)
+    assert after > before + 0.1 and after >= 0.45  # rendered contours: 0.253 -> 0.468 (seed 0)

@@ -6,10 +6,10 @@ import torch
 from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 
 from ssd6d.eval.pose import add
-from ssd6d.refine import RefineStatus, refine_and_select
+from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
 
 
-def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, refine_renderer, eval_models):
+def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, refine_templates, eval_models):
     rng = np.random.default_rng(20)
     scene = make_scene(rng, 9)
     # Two detections of the same object: a 3-hypothesis pool each, one of them hopeless (30 cm away).
@@ -20,7 +20,7 @@ def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, ref
     points = eval_models[9].mesh.vertices
     for refine, depth in (("rgb", None), ("rgbd", scene.depth), ("none", None)):
         selection = refine_and_select(
-            scene.image, K, R, t, [9, 9], refine_renderer, refine=refine, depth=depth
+            scene.image, K, R, t, [9, 9], refine_templates, RefineConfig(mode=refine), depth=depth
         )
         assert selection.pool_R.shape == (2, 3, 3, 3) and selection.pool_score.shape == (2, 3)
         assert selection.index.tolist() != [2, 0]  # never the hopeless ones
@@ -35,16 +35,16 @@ def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, ref
             assert (selection.pool_status == RefineStatus.OK).all()
 
 
-def test_refine_and_select_input_errors(refine_renderer):
+def test_refine_and_select_input_errors(refine_templates):
     image = torch.rand(3, HEIGHT, WIDTH)
     R, t = np.eye(3)[None, None], np.array([[[0.0, 0.0, 0.4]]])
     with pytest.raises(ValueError, match="needs a depth map"):
-        refine_and_select(image, K, R, t, [1], refine_renderer, refine="rgbd")
-    with pytest.raises(ValueError, match="refine must be one of"):
-        refine_and_select(image, K, R, t, [1], refine_renderer, refine="icp")
+        refine_and_select(image, K, R, t, [1], refine_templates, RefineConfig(mode="rgbd"))
+    with pytest.raises(ValueError, match="refine mode must be one of"):
+        RefineConfig(mode="icp")
     with pytest.raises(ValueError, match=r"R \(N, P, 3, 3\)"):
-        refine_and_select(image, K, R[0], t[0], [1], refine_renderer)
+        refine_and_select(image, K, R[0], t[0], [1], refine_templates)
     with pytest.raises(ValueError, match="P >= 1"):
-        refine_and_select(image, K, np.zeros((1, 0, 3, 3)), np.zeros((1, 0, 3)), [1], refine_renderer)
-    empty = refine_and_select(image, K, np.zeros((0, 9, 3, 3)), np.zeros((0, 9, 3)), [], refine_renderer)
+        refine_and_select(image, K, np.zeros((1, 0, 3, 3)), np.zeros((1, 0, 3)), [1], refine_templates)
+    empty = refine_and_select(image, K, np.zeros((0, 9, 3, 3)), np.zeros((0, 9, 3)), [], refine_templates)
     assert empty.R.shape == (0, 3, 3) and empty.pool_score.shape == (0, 9)

@@ -8,7 +8,7 @@ from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, K, perturb
 from ssd6d.refine import verify_rgb, verify_rgbd
 
 
-def ranking_wins(make_scene, renderer, verify, seed, n_scenes, per_scene, depth_noise=0.0):
+def ranking_wins(make_scene, templates, verify, seed, n_scenes, per_scene, depth_noise=0.0):
     """Per perturbation, whether the ground truth scored higher."""
     rng = np.random.default_rng(seed)
     wins = []
@@ -18,47 +18,47 @@ def ranking_wins(make_scene, renderer, verify, seed, n_scenes, per_scene, depth_
         R = np.concatenate([scene.R[None], R0])
         t = np.concatenate([scene.t[None], t0])
         if verify is verify_rgb:
-            score = verify_rgb(scene.image, K, R, t, [scene.obj_id] * (per_scene + 1), renderer)
+            score = verify_rgb(scene.image, K, R, t, [scene.obj_id] * (per_scene + 1), templates)
         else:
             depth = scene.depth + depth_noise * torch.randn(scene.depth.shape) * (scene.depth > 0)
-            score = verify_rgbd(depth, K, R, t, [scene.obj_id] * (per_scene + 1), renderer)
+            score = verify_rgbd(depth, K, R, t, [scene.obj_id] * (per_scene + 1), templates)
         assert ((score >= 0) & (score <= 1)).all()
         wins.append(score[0] > score[1:])
     return torch.cat(wins).double()
 
 
-def test_verify_rgb_ranks_the_ground_truth_first(make_scene, refine_renderer):
+def test_verify_rgb_ranks_the_ground_truth_first(make_scene, refine_templates):
     assert (
-        ranking_wins(make_scene, refine_renderer, verify_rgb, seed=10, n_scenes=10, per_scene=4).mean() >= 0.9
+        ranking_wins(make_scene, refine_templates, verify_rgb, seed=10, n_scenes=10, per_scene=4).mean() >= 0.9
     )
 
 
-def test_verify_rgbd_ranks_the_ground_truth_first(make_scene, refine_renderer):
+def test_verify_rgbd_ranks_the_ground_truth_first(make_scene, refine_templates):
     torch.manual_seed(0)
     wins = ranking_wins(
-        make_scene, refine_renderer, verify_rgbd, seed=11, n_scenes=5, per_scene=4, depth_noise=0.001
+        make_scene, refine_templates, verify_rgbd, seed=11, n_scenes=5, per_scene=4, depth_noise=0.001
     )
     assert wins.mean() >= 0.9
 
 
-def test_verify_rgb_is_low_on_texture_and_zero_off_image(make_scene, refine_renderer):
+def test_verify_rgb_is_low_on_texture_and_zero_off_image(make_scene, refine_templates):
     rng = np.random.default_rng(12)
     scene = make_scene(rng, 5)
     R = np.stack([scene.R] * 3)
     t = np.stack([scene.t, scene.t + [0.08, 0.0, 0.0], [3.0, 0.0, 0.4]])  # true; on background; off image
-    score = verify_rgb(scene.image, K, R, t, [5] * 3, refine_renderer)
+    score = verify_rgb(scene.image, K, R, t, [5] * 3, refine_templates)
     assert score[0] > 0.8
     assert score[1] < 0.6 * score[0]
     assert score[2] == 0
-    flat = verify_rgb(torch.full((3, HEIGHT, WIDTH), 0.3), K, R[:1], t[:1], [5], refine_renderer)
+    flat = verify_rgb(torch.full((3, HEIGHT, WIDTH), 0.3), K, R[:1], t[:1], [5], refine_templates)
     assert flat.item() == 0
 
 
-def test_verify_rgbd_zero_without_depth_and_for_a_floating_hypothesis(make_scene, refine_renderer):
+def test_verify_rgbd_zero_without_depth_and_for_a_floating_hypothesis(make_scene, refine_templates):
     rng = np.random.default_rng(13)
     scene = make_scene(rng, 1)
     R = np.stack([scene.R] * 2)
     t = np.stack([scene.t, scene.t - [0.0, 0.0, 0.05]])  # true; 5 cm in front of the measured surface
-    score = verify_rgbd(scene.depth, K, R, t, [1, 1], refine_renderer)
+    score = verify_rgbd(scene.depth, K, R, t, [1, 1], refine_templates)
     assert score[0] > 0.9 and score[1] < 0.1
-    assert (verify_rgbd(torch.zeros(HEIGHT, WIDTH), K, R, t, [1, 1], refine_renderer) == 0).all()
+    assert (verify_rgbd(torch.zeros(HEIGHT, WIDTH), K, R, t, [1, 1], refine_templates) == 0).all()

@@ -1,0 +1,33 @@
+# Every refinement and verification setting (ssd6d/refine/config.py documents each; a test keeps these equal
+# to its defaults). Pick a mode with refine=none|rgb|rgbd; override any key, e.g. refine.rgb.n_rounds=4.
+mode: rgb
+verify: null             # rgb | rgbd | null (rgbd when there is depth)
+keep_input: true         # score the input poses too; keep a refined pose only where it scores as well
+edge_sigma: 1.0
+max_depth_jump: 0.01
+cache_dir: ~/.cache/ssd6d  # contour/surface templates (null = no cache)
+templates:               # per-view contour and surface samples of each mesh, rendered once and cached
+  view_level: 3          # full icosphere: 642 directions
+  size: 192
+  fill: 0.8
+  contour_points: 200
+  surface_points: 400
+  max_depth_jump: 0.01
+  seed: 0
+rgb:                     # contour-to-edge alignment
+  n_rounds: 8
+  n_iters: 4
+  search_radius: [20, 8]
+  min_magnitude: 0.02
+  min_abs_cos: 0.95
+  robust_scale: [10.0, 2.0]
+  min_correspondences: 20
+  prior_sigma: [0.3, 0.3, 0.3, 0.02, 0.02, 0.03]
+rgbd:                    # projective point-to-plane ICP
+  n_rounds: 4
+  n_iters: 10
+  depth_gap: [0.05, 0.01]
+  min_correspondences: 30
+scores:                  # verification
+  full_magnitude: 0.05
+  max_depth_gap: 0.02

@@ -1,0 +1,117 @@
+"""Every refinement and verification setting, in one place: frozen dataclasses that ``conf/refine/`` fills.
+
+``conf/refine/base.yaml`` lists them all with these defaults (a test keeps the two equal); ``none``, ``rgb``
+and ``rgbd`` pick the mode, so ``refine=rgb refine.rgb.n_rounds=4`` works on every command that refines
+(detect, train's test stage, the demo, the ablation). ``RefineConfig.from_dict`` builds one from that group.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from ssd6d.refine.templates import TemplateConfig
+
+REFINE_MODES = ("none", "rgb", "rgbd")
+VERIFY_MODES = ("rgb", "rgbd")
+
+
+@dataclass(frozen=True)
+class RgbRefineConfig:
+    """Contour-to-edge alignment (``contour.refine_rgb``).
+
+    n_rounds: edge searches, each followed by ``n_iters`` Levenberg-Marquardt iterations; every round takes
+    the contour template nearest to the current pose. search_radius: (first, last round) pixels searched on
+    each side of a contour point, geometric in between (coarse to fine). min_magnitude: smallest scene
+    gradient magnitude that counts as an edge (0.02 is a ~6 % contrast step). min_abs_cos: smallest |cos|
+    between the scene gradient and the contour normal. robust_scale: (first, last round) Geman-McClure sigma,
+    pixels: wide while the pose is far off, narrow at the end. min_correspondences: a hypothesis with fewer
+    matched points in any round stops and keeps its input pose. prior_sigma: Gaussian prior on the deviation
+    from the input pose (omega (rad) x, y, z, translation (m) x, y, z, camera axes) or None: depth is what
+    a contour constrains least, and without a prior a hypothesis in clutter can drift to a far, small pose
+    whose outline finds edges anywhere. Suits starting errors of ~15 deg / 3 cm.
+    """
+
+    n_rounds: int = 8
+    n_iters: int = 4
+    search_radius: tuple[int, int] = (20, 8)
+    min_magnitude: float = 0.02
+    min_abs_cos: float = 0.95
+    robust_scale: tuple[float, float] = (10.0, 2.0)
+    min_correspondences: int = 20
+    prior_sigma: tuple[float, ...] | None = (0.3, 0.3, 0.3, 0.02, 0.02, 0.03)
+
+
+@dataclass(frozen=True)
+class RgbdRefineConfig:
+    """Projective point-to-plane ICP (``icp.refine_rgbd``).
+
+    n_rounds: surface template selections, each followed by ``n_iters`` ICP iterations. depth_gap: (first,
+    last) largest |model z - scene z| of a kept correspondence, metres, geometric in between: the first must
+    cover the initial error, the last rejects occluders and clutter. min_correspondences: as for RGB.
+    """
+
+    n_rounds: int = 4
+    n_iters: int = 10
+    depth_gap: tuple[float, float] = (0.05, 0.01)
+    min_correspondences: int = 30
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """Verification scores (``verify``). full_magnitude: edge magnitude that counts fully in the RGB score
+    (0.05 is a ~15 % contrast step). max_depth_gap: metres; a surface point farther than this from the scene
+    depth does not agree in the RGB-D score."""
+
+    full_magnitude: float = 0.05
+    max_depth_gap: float = 0.02
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """mode: none | rgb | rgbd. verify: rgb | rgbd | None (rgbd when there is depth). keep_input: also score
+    the input poses and keep, per hypothesis, the refined pose only where it scores at least as well (a
+    refinement pulled onto clutter is undone). edge_sigma: Gaussian sigma (pixels) of the scene edges.
+    max_depth_jump: metres; a 3x3 depth neighbourhood spanning more straddles an occlusion boundary and
+    gives no normal. cache_dir: where templates are cached (None: rebuilt every time)."""
+
+    mode: str = "rgb"
+    verify: str | None = None
+    keep_input: bool = True
+    edge_sigma: float = 1.0
+    max_depth_jump: float = 0.01
+    cache_dir: str | None = "~/.cache/ssd6d"
+    templates: TemplateConfig = field(default_factory=TemplateConfig)
+    rgb: RgbRefineConfig = field(default_factory=RgbRefineConfig)
+    rgbd: RgbdRefineConfig = field(default_factory=RgbdRefineConfig)
+    scores: VerifyConfig = field(default_factory=VerifyConfig)
+
+    def __post_init__(self):
+        if self.mode not in REFINE_MODES:
+            raise ValueError(f"refine mode must be one of {REFINE_MODES}, got {self.mode!r}")
+        if self.verify is not None and self.verify not in VERIFY_MODES:
+            raise ValueError(f"refine.verify must be one of {VERIFY_MODES} or null, got {self.verify!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> RefineConfig:
+        """The config of a ``conf/refine`` group (a plain dict); lists become tuples, an unknown key is a
+        TypeError naming it."""
+        return _build(cls, values)
+
+
+_NESTED = {"templates": TemplateConfig, "rgb": RgbRefineConfig, "rgbd": RgbdRefineConfig, "scores": VerifyConfig}
+
+
+def _build(cls, values: dict[str, Any]):
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise TypeError(f"unknown refine settings {unknown} for {cls.__name__} (expected some of {sorted(known)})")
+    kwargs = {}
+    for key, value in values.items():
+        if cls is RefineConfig and key in _NESTED:
+            value = _build(_NESTED[key], value or {})
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)

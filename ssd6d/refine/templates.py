@@ -1,0 +1,224 @@
+"""Per-view templates of each object: what refinement and verification need of a hypothesis, without
+rendering it.
+
+Which surface points of an object form its silhouette contour, and which are visible, depend on where the
+camera is seen from the object: on the direction ``d = -R^T t / |t|`` (model frame). They do not depend on
+the in-plane rotation, and on the distance only through the perspective, at second order (the contour is
+where the projected outline is stationary). So each mesh is rendered once per direction of a full icosphere
+(level 3: 642 directions, every direction within ~5 deg of one), centred in a square crop, and keeps in the
+model frame:
+
+- ``contour``: M silhouette points at the sub-pixel edge, each with a ``tip`` one template pixel along the
+  outward normal at the same depth (so that the 2D normal re-projects under any pose);
+- ``surface``: S visible surface points with their normals.
+
+A hypothesis uses the template of the direction nearest to its own; refinement re-selects it every round,
+which is the "re-render when the contour changes" rule at the cost of a dot product. Building renders
+``V`` depth-only crops per mesh (cheap) and is cached on disk, named by a SHA-256 of the mesh and the
+settings, like ``ssd6d.infer.reference_table``.
+
+Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; see ``hypotheses``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import pickle
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from torch import Tensor
+
+from ssd6d.data.bop import write_atomic
+from ssd6d.geometry.camera import backproject_points
+from ssd6d.geometry.rotation import lookat_rotation
+from ssd6d.geometry.views import view_sphere
+from ssd6d.refine.hypotheses import contour_samples, lift_to_model, render_hypotheses, sample_pixels
+
+DEFAULT_CACHE_DIR = Path("~/.cache/ssd6d")
+_CACHE_FORMAT = 1  # bump when the stored content or its computation changes
+_CHUNK = 64  # views per batch of contour and normal computations while building
+
+
+@dataclass(frozen=True)
+class TemplateConfig:
+    """How templates are made. view_level: icosphere level of the directions (full sphere). size: side of
+    the square crop, pixels; the object's diameter spans ``fill`` of it. contour_points, surface_points:
+    samples kept per direction. max_depth_jump: metres; a surface sample whose 4-neighbours' depths differ more
+    straddles an occlusion boundary and is not kept (its normal is unreliable)."""
+
+    view_level: int = 3
+    size: int = 192
+    fill: float = 0.8
+    contour_points: int = 200
+    surface_points: int = 400
+    max_depth_jump: float = 0.01
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.view_level < 0 or self.size < 16 or not 0 < self.fill <= 1:
+            raise ValueError(f"need view_level >= 0, size >= 16 and 0 < fill <= 1, got {self}")
+        if min(self.contour_points, self.surface_points) < 1:
+            raise ValueError(f"contour_points and surface_points must be >= 1, got {self}")
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectTemplates:
+    """Templates of one mesh (float32, model frame, metres).
+
+    directions: (V, 3) unit directions from the object to the camera. contour, tips: (V, M, 3);
+    contour_valid: (V, M) bool. surface, normals: (V, S, 3) (unit normals, sign arbitrary);
+    surface_valid: (V, S) bool (False for padding where a view shows fewer pixels).
+    """
+
+    directions: Tensor
+    contour: Tensor
+    tips: Tensor
+    contour_valid: Tensor
+    surface: Tensor
+    normals: Tensor
+    surface_valid: Tensor
+
+    def nearest(self, R: Tensor, t: Tensor) -> Tensor:
+        """Index (N,) of the template direction nearest to each pose's ``-R^T t`` (R (N, 3, 3), t (N, 3))."""
+        camera = -(R.transpose(1, 2) @ t[..., None])[..., 0]
+        return (camera.float() @ self.directions.T).argmax(1)
+
+    def save(self, path: Path) -> None:
+        buffer = io.BytesIO()
+        torch.save({f.name: getattr(self, f.name) for f in fields(self)}, buffer)
+        write_atomic(path, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: Path) -> ObjectTemplates:
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+            return cls(**{f.name: data[f.name] for f in fields(cls)})
+        except (KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
+            raise ValueError(f"{path}: not a template cache file ({err}); delete it to rebuild") from err
+
+
+class Templates:
+    """The templates of every object, and their per-hypothesis lookups (all hypotheses of a call at once)."""
+
+    def __init__(self, objects: Mapping[int, ObjectTemplates], config: TemplateConfig):
+        self.objects, self.config = dict(objects), config
+
+    @classmethod
+    def build(
+        cls,
+        meshes: Mapping[int, trimesh.Trimesh],
+        config: TemplateConfig = TemplateConfig(),
+        cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
+    ) -> Templates:
+        """Templates of ``meshes`` ({obj_id: mesh}, metres), read from ``cache_dir`` where built before
+        (None: no cache). Rendering happens only for meshes not in the cache."""
+        objects, missing = {}, {}
+        for obj_id, mesh in meshes.items():
+            path = None if cache_dir is None else Path(cache_dir).expanduser() / f"templates_{template_key(mesh, config)}.pt"
+            if path is not None and path.is_file():
+                objects[obj_id] = ObjectTemplates.load(path)
+            else:
+                missing[obj_id] = (mesh, path)
+        if missing:
+            from ssd6d.render.renderer import Renderer
+
+            with Renderer({i: mesh for i, (mesh, _) in missing.items()}, config.size, config.size) as renderer:
+                for obj_id, (mesh, path) in missing.items():
+                    objects[obj_id] = render_templates(renderer, obj_id, mesh, config)
+                    if path is not None:
+                        objects[obj_id].save(path)
+        return cls(objects, config)
+
+    def __contains__(self, obj_id: int) -> bool:
+        return obj_id in self.objects
+
+    def _gather(self, obj_ids: Sequence[int], R: Tensor, t: Tensor, names: tuple[str, ...]) -> list[Tensor]:
+        """The ``names`` fields of each hypothesis's nearest template, float64 (bool stays bool)."""
+        obj_ids = torch.as_tensor(list(obj_ids), dtype=torch.long)
+        missing = sorted(set(obj_ids.tolist()) - set(self.objects))
+        if missing:
+            raise KeyError(f"no templates for object {missing[0]} (have {sorted(self.objects)})")
+        first = next(iter(self.objects.values()))
+        out = [torch.zeros((len(obj_ids), *getattr(first, n).shape[1:]), dtype=getattr(first, n).dtype) for n in names]
+        for obj_id in obj_ids.unique().tolist():
+            rows = (obj_ids == obj_id).nonzero()[:, 0]
+            templates = self.objects[obj_id]
+            index = templates.nearest(R[rows], t[rows])
+            for target, name in zip(out, names):
+                target[rows] = getattr(templates, name)[index]
+        return [x.double() if x.is_floating_point() else x for x in out]
+
+    def contour(self, obj_ids: Sequence[int], R: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Contour points X (N, M, 3), tips (N, M, 3) (model frame) and valid (N, M) of each hypothesis."""
+        return tuple(self._gather(obj_ids, R, t, ("contour", "tips", "contour_valid")))
+
+    def surface(self, obj_ids: Sequence[int], R: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Visible surface points (N, S, 3), their normals (N, S, 3) (model frame) and valid (N, S)."""
+        return tuple(self._gather(obj_ids, R, t, ("surface", "normals", "surface_valid")))
+
+
+def template_camera(mesh: trimesh.Trimesh, config: TemplateConfig) -> tuple[float, np.ndarray]:
+    """Distance (metres) and K (3, 3) of the template renders: the camera at twice the object's extent (at
+    least 0.5 m, a typical working distance), the focal length making its diameter span ``fill``."""
+    vertices = np.asarray(mesh.vertices)
+    radius = float(np.linalg.norm(vertices, axis=1).max())  # about the model origin, which the camera faces
+    distance = max(0.5, 4.0 * radius)
+    focal = config.fill * config.size * distance / (2.0 * radius)
+    centre = (config.size - 1) / 2.0
+    return distance, np.array([[focal, 0.0, centre], [0.0, focal, centre], [0.0, 0.0, 1.0]])
+
+
+def render_templates(renderer, obj_id: int, mesh: trimesh.Trimesh, config: TemplateConfig) -> ObjectTemplates:
+    """Render object ``obj_id`` of ``renderer`` (``config.size`` square) from every direction; see the module."""
+    directions = view_sphere(config.view_level, hemisphere=False).double()
+    distance, K_np = template_camera(mesh, config)
+    K = torch.from_numpy(K_np)
+    generator = torch.Generator().manual_seed(config.seed)
+    parts: dict[str, list[Tensor]] = {f.name: [] for f in fields(ObjectTemplates) if f.name != "directions"}
+    for start in range(0, len(directions), _CHUNK):
+        R = lookat_rotation(directions[start : start + _CHUNK])
+        t = torch.tensor([0.0, 0.0, distance], dtype=torch.float64).expand(len(R), 3)
+        renders = render_hypotheses(renderer, [obj_id] * len(R), R, t, K)
+        X, tips, valid = contour_samples(renders, K, R, t, config.contour_points, generator)
+        points, normals, surface_valid = surface_samples(renders.depth, K, config, generator)
+        for name, value in (("contour", X), ("tips", tips), ("contour_valid", valid),
+                            ("surface", lift_to_model(*points, K, R, t)), ("normals", normals @ R),
+                            ("surface_valid", surface_valid)):
+            parts[name].append(value.float() if value.is_floating_point() else value)
+    return ObjectTemplates(directions.float(), **{name: torch.cat(values) for name, values in parts.items()})
+
+
+def surface_samples(depth: Tensor, K: Tensor, config: TemplateConfig, generator: torch.Generator):
+    """Up to ``config.surface_points`` visible surface pixels of each depth render (N, H, W), with camera-frame
+    normals from central differences of the back-projected 4-neighbours (computed at the samples only).
+    Returns (uv (N, S, 2), depth (N, S)) for ``lift_to_model``, normals (N, S, 3) and valid (N, S)."""
+    n, height, width = depth.shape
+    padded = torch.nn.functional.pad(depth, (1, 1, 1, 1))  # outside the image: no depth
+    shifts = torch.tensor([[0, 0], [0, -1], [0, 1], [-1, 0], [1, 0]])  # (dv, du): centre, up, down, left, right
+    neighbours = torch.stack([padded[:, 1 + dv : 1 + dv + height, 1 + du : 1 + du + width] for dv, du in shifts], 1)
+    spread = neighbours.amax(1) - neighbours.amin(1)
+    eligible = (neighbours > 0).all(1) & (spread < config.max_depth_jump)
+    uv, index, valid = sample_pixels(eligible, config.surface_points, generator)
+    at_samples = neighbours.reshape(n, len(shifts), -1).gather(2, index[:, None].expand(n, len(shifts), -1))
+    at_samples = torch.where(valid[:, None], at_samples.double(), 1.0)  # (N, 5, S); padding: a flat plane
+    neighbour_uv = (uv[:, None] + shifts.flip(-1)[None, :, None].double()).reshape(n, -1, 2)  # (du, dv) order
+    points = backproject_points(neighbour_uv, at_samples.reshape(n, -1), K).reshape(n, len(shifts), -1, 3)
+    tangent_v = points[:, 2] - points[:, 1]  # (N, S, 3): down minus up
+    tangent_u = points[:, 4] - points[:, 3]  # right minus left
+    normals = torch.nn.functional.normalize(torch.linalg.cross(tangent_u, tangent_v, dim=-1), dim=-1)
+    return (uv, at_samples[:, 0]), normals, valid
+
+
+def template_key(mesh: trimesh.Trimesh, config: TemplateConfig) -> str:
+    """Hex SHA-256 (first 32 digits) of the mesh's vertices and faces, the settings and the cache format."""
+    digest = hashlib.sha256(f"ssd6d-templates-v{_CACHE_FORMAT};{sorted(asdict(config).items())!r};".encode())
+    for array in (np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)):
+        digest.update(str(array.shape).encode())
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()[:32]
