@@ -39,10 +39,17 @@ def project_model_points(R: Tensor, t: Tensor, X: Tensor, K: Tensor) -> Tensor:
     return points[..., :2] / points[..., 2:].clamp(min=MIN_Z) * K.diagonal()[:2] + K[:2, 2]
 
 
-def _contour_residual(R: Tensor, t: Tensor, X: Tensor, target: Tensor, normal: Tensor, K: Tensor) -> Tensor:
-    """Signed pixel distances (N, M) along the normals (N, M, 2) from the projections of X (N, M, 3) to
-    the matched edges target (N, M, 2)."""
-    return ((project_model_points(R, t, X, K) - target) * normal).sum(-1)
+def _contour_residual(R: Tensor, t: Tensor, X: Tensor, focal_normal: Tensor, offset: Tensor) -> Tensor:
+    """Signed pixel distances (N, M) along the normals n from the projections of X (N, M, 3) to their matched
+    edges y: ``n . (f * xy / z + c - y)`` with ``focal_normal = f * n`` (N, M, 2) and ``offset = n . (c - y)``
+    (N, M) precomputed (``_contour_terms``): the fewest operations inside forward-mode AD, which pays per op."""
+    points = torch.baddbmm(t[:, None, :], X, R.transpose(1, 2))  # R X + t in one op
+    return (points[..., :2] / points[..., 2:].clamp(min=MIN_Z) * focal_normal).sum(-1) + offset
+
+
+def _contour_terms(targets: Tensor, normals: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
+    """``focal_normal`` and ``offset`` of ``_contour_residual`` for edges targets (N, M, 2), normals (N, M, 2)."""
+    return normals * K.diagonal()[:2], ((K[:2, 2] - targets) * normals).sum(-1)
 
 
 def _schedule(start_end: tuple[float, float], index: int, count: int) -> float:
@@ -115,7 +122,8 @@ def refine_rgb(
         active = status == RefineStatus.OK
         found &= active[:, None]
         targets = uv + offset[..., None] * normals
-        R, t, r = robust_lm(_contour_residual, R, t, (X, targets, normals, K), found, scale, c.n_iters, prior=prior)
+        data = (X, *_contour_terms(targets, normals, K))
+        R, t, r = robust_lm(_contour_residual, R, t, data, found, scale, c.n_iters, prior=prior)
         n_correspondences = torch.where(active, count, n_correspondences)
         residual = torch.where(active, inlier_rms(r, found, scale), residual)
     R, t = reset_failed(R, t, R0, t0, status)

@@ -28,6 +28,20 @@ class EdgeMap:
     direction: Tensor
 
 
+# Kornia's normalised Sobel kernels (d/du, d/dv), applied as one grouped convolution: the same numbers as
+# kornia.filters.spatial_gradient, 4x faster on a 640 x 480 image on one CPU thread.
+_SOBEL = kornia.filters.get_spatial_gradient_kernel2d("sobel", 1)
+_SOBEL = _SOBEL / _SOBEL.abs().sum((-1, -2), keepdim=True)
+
+
+def normalised_sobel(images: Tensor) -> Tensor:
+    """``kornia.filters.spatial_gradient(images)`` (B, C, 2, H, W) of images (B, C, H, W), border replicated."""
+    b, c, height, width = images.shape
+    weight = _SOBEL.to(images.dtype)[:, None].repeat(c, 1, 1, 1)  # (2C, 1, 3, 3)
+    padded = torch.nn.functional.pad(images, (1, 1, 1, 1), mode="replicate")
+    return torch.nn.functional.conv2d(padded, weight, groups=c).view(b, c, 2, height, width)
+
+
 def image_edges(image: Tensor, sigma: float = 1.0) -> EdgeMap:
     """Colour gradient of image (3, H, W): the strongest channel's Sobel gradient after Gaussian smoothing.
 
@@ -38,7 +52,7 @@ def image_edges(image: Tensor, sigma: float = 1.0) -> EdgeMap:
     smooth = kornia.filters.gaussian_blur2d(
         image[None], (size, size), (sigma, sigma), border_type="replicate"
     )
-    gradient = kornia.filters.spatial_gradient(smooth)[0]  # (3, 2, H, W), normalised Sobel
+    gradient = normalised_sobel(smooth)[0]  # (3, 2, H, W)
     magnitude = torch.hypot(gradient[:, 0], gradient[:, 1])  # (3, H, W)
     magnitude, best = magnitude.max(dim=0, keepdim=True)  # (1, H, W) each; argmax over dim 0 is 15x slower
     magnitude = magnitude[0]
@@ -80,15 +94,17 @@ def search_along_normals(
 
     Returns offset (N, M) float64 (``s`` of the match, 0 where none) and found (N, M) bool.
     """
-    steps = torch.arange(-radius, radius + 1, dtype=uv.dtype)  # (S,)
-    line = uv[..., None, :] + steps[:, None] * normals[..., None, :]  # (N, M, S, 2)
+    # float32 along the lines: sampling positions need no more, and the (N, M, S) arrays are the cost here
+    steps = torch.arange(-radius, radius + 1, dtype=torch.float32)  # (S,)
+    normals32 = normals.float()
+    line = uv.float()[..., None, :] + steps[:, None] * normals32[..., None, :]  # (N, M, S, 2)
     magnitude, direction = sample_edge_map(edges, line)
-    abs_cos = (direction * normals[..., None, :].to(direction.dtype)).sum(-1).abs()
+    abs_cos = (direction * normals32[..., None, :]).sum(-1).abs()
     padded = F.pad(magnitude, (1, 1), value=0.0)
     local_max = (magnitude >= padded[..., :-2]) & (magnitude >= padded[..., 2:])
     is_edge = (magnitude >= min_magnitude) & local_max & (abs_cos >= min_abs_cos) & valid[..., None]
     # Rank candidates by |s| first, magnitude second (magnitude / (1 + max) < 1 never beats one pixel).
-    rank = steps.abs() - magnitude.double() / (1.0 + magnitude.max().double())
+    rank = steps.abs() - magnitude / (1.0 + magnitude.max())
     rank = torch.where(is_edge, rank, torch.inf)
     best = rank.argmin(dim=-1, keepdim=True)
     found = is_edge.any(dim=-1)
@@ -98,5 +114,5 @@ def search_along_normals(
     shift = torch.where(curvature < 0, 0.5 * (below - above) / curvature.clamp(max=-1e-12), 0.0).clamp(
         -0.5, 0.5
     )
-    offset = torch.where(found, steps[best[..., 0]] + shift, 0.0)
+    offset = torch.where(found, steps.double()[best[..., 0]] + shift, 0.0)
     return offset, found

@@ -24,26 +24,27 @@ def refine_cases(make_scene, templates, models, seed: int, n_scenes: int, per_sc
     return torch.cat(before), torch.cat(after), torch.cat(status)
 
 
-def check_improvement(before, after, status):
+def check_improvement(before, after, status, max_median: float):
     assert (status == RefineStatus.OK).all()
     assert torch.isfinite(after).all()
     improved = (after < before).double().mean().item()
     assert improved >= 0.8, f"only {improved:.0%} of the cases improved: {after.tolist()}"
     assert after.median() <= 0.5 * before.median(), (before.median().item(), after.median().item())
+    assert after.median() <= max_median, after.median().item()
 
 
 def test_refine_rgb_lowers_add_on_synthetic_scenes(make_scene, refine_templates, eval_models):
     # 5 scenes (one per object) x 4 perturbations of 5-15 deg and 1-3 cm, over background photos.
     check_improvement(
-        *refine_cases(make_scene, refine_templates, eval_models, seed=0, n_scenes=5, per_scene=4)
-    )
+        *refine_cases(make_scene, refine_templates, eval_models, seed=0, n_scenes=5, per_scene=4), max_median=0.0055
+    )  # measured 4.7 mm
 
 
 @pytest.mark.slow
 def test_refine_rgb_lowers_add_on_more_synthetic_scenes(make_scene, refine_templates, eval_models):
     check_improvement(
-        *refine_cases(make_scene, refine_templates, eval_models, seed=1, n_scenes=20, per_scene=4)
-    )
+        *refine_cases(make_scene, refine_templates, eval_models, seed=1, n_scenes=20, per_scene=4), max_median=0.0045
+    )  # measured 4.11 mm (rendered contours: 3.91)
 
 
 def test_refine_rgb_keeps_the_true_pose(make_scene, refine_templates, eval_models):

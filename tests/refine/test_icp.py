@@ -73,7 +73,7 @@ def test_refine_rgbd_converges_on_noiseless_depth(make_scene, refine_templates, 
         make_scene, refine_templates, eval_models, seed=0, n_scenes=5, per_scene=4
     )
     assert (status == RefineStatus.OK).double().mean() >= 0.9
-    assert after.median() < 0.002, after.tolist()
+    assert after.median() < 0.001, after.tolist()  # measured 0.03 mm
     assert (after < before).double().mean() >= 0.8
 
 
