@@ -6,7 +6,8 @@
 3. detects, refines (RGB contours) and verifies every hypothesis pool, writing ``results.csv`` and overlays;
 4. evaluates (``ssd6d.eval.report``) and prints the metrics table;
 5. runs the shipped LM-O checkpoint (``checkpoint=lmo``, ``conf/exp/lmo_cpu.yaml``) on three real LM-O frames
-   shipped in ``ssd6d/assets/lmo_frames`` (CC BY-SA 4.0, see its ATTRIBUTION.md), with RGB refinement, and
+   shipped in ``ssd6d/assets/lmo_frames`` (CC BY-SA 4.0, see its ATTRIBUTION.md), refined as
+   ``demo.real_frames.refine`` says (none by default), and
    prints their metrics: ``real_frames/`` (results.csv, overlays, eval/).
 
 Everything lands in one run directory: ``config.yaml``, ``tensorboard/``, ``checkpoints/``, ``test_data/``,

@@ -13,7 +13,7 @@ TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val
 def test_the_demo_defaults_fit_its_time_budget():
     cfg = demo_config([])
     assert cfg.train.max_minutes <= 15 and cfg.model.backbone == "efficientnet_lite0"
-    assert cfg.refine.mode == "rgb" and cfg.demo.real_frames.refine == "rgb" and cfg.demo.test_images > 0
+    assert cfg.refine.mode == "rgb" and cfg.demo.real_frames.refine == "none" and cfg.demo.test_images > 0
 
 
 def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):

@@ -71,7 +71,8 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
     cache_dir: null
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
-    refine: rgb          # the refine group's mode for these frames: none | rgb
+    refine: none         # the refine group's mode for these frames. rgb: ~2 s a frame (+ ~80 s once to build
+                         # the 8 objects' templates), and on the 20 real frames it scores the same as none
     infer:
       score_threshold: 0.3
       top_k: 20
