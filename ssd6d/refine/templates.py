@@ -126,10 +126,13 @@ class Templates:
             else:
                 missing[obj_id] = (mesh, path)
         if missing:
+            from tqdm import tqdm
+
             from ssd6d.render.renderer import Renderer
 
             with Renderer({i: mesh for i, (mesh, _) in missing.items()}, config.size, config.size) as renderer:
-                for obj_id, (mesh, path) in missing.items():
+                for obj_id, (mesh, path) in tqdm(missing.items(), desc="refinement templates", unit="object",
+                                                 disable=len(missing) < 2):
                     objects[obj_id] = render_templates(renderer, obj_id, mesh, config)
                     if path is not None:
                         objects[obj_id].save(path)
