@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from ssd6d.refine.templates import TemplateConfig
+from ssd6d.refine.templates import DEFAULT_CACHE_DIR, TemplateConfig
 
 REFINE_MODES = ("none", "rgb", "rgbd")
 VERIFY_MODES = ("rgb", "rgbd")
@@ -80,7 +80,7 @@ class RefineConfig:
     keep_input: bool = True
     edge_sigma: float = 1.0
     max_depth_jump: float = 0.01
-    cache_dir: str | None = "~/.cache/ssd6d"
+    cache_dir: str | None = str(DEFAULT_CACHE_DIR)
     templates: TemplateConfig = field(default_factory=TemplateConfig)
     rgb: RgbRefineConfig = field(default_factory=RgbRefineConfig)
     rgbd: RgbdRefineConfig = field(default_factory=RgbdRefineConfig)

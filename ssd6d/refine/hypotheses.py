@@ -205,13 +205,6 @@ def sample_pixels(mask: Tensor, n_points: int, generator: torch.Generator) -> tu
     return uv, index, top >= 0
 
 
-def gather_pixels(maps: Tensor, index: Tensor) -> Tensor:
-    """Values of per-hypothesis maps (N, C, H, W) at flat pixel indices (N, M): (N, M, C)."""
-    n, c = maps.shape[:2]
-    flat = maps.reshape(n, c, -1)
-    return flat.gather(2, index[:, None, :].expand(n, c, index.shape[1])).transpose(1, 2)
-
-
 def lift_to_model(uv: Tensor, depth: Tensor, K: Tensor, R: Tensor, t: Tensor) -> Tensor:
     """Model-frame points (N, M, 3) of pixels uv (N, M, 2) at camera depths (N, M) under poses R, t."""
     points_cam = backproject_points(uv, depth, K)
