@@ -8,13 +8,11 @@ and with ``intrinsics=null`` the camera is the checkpoint's training K scaled to
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from functools import partial
 from pathlib import Path
 
-import cv2
 import hydra
 import numpy as np
 import torch
@@ -23,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ssd6d.data.bop import write_results_csv
 from ssd6d.infer.overlay import draw_detections
+from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_png, read_rgb, write_png
 from ssd6d.model.checkpoint import resolve_checkpoint
 from ssd6d.pipeline import (
     build_detector,
@@ -30,11 +29,9 @@ from ssd6d.pipeline import (
     refine_config,
     refine_templates,
     renderer_for,
-    write_png,
 )
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 ON_ERROR = ("skip", "stop")
 # Scaling K by other factors in x and y than this apart changes the pixels' aspect: worth a warning.
 ANISOTROPY_TOLERANCE = 0.01
@@ -50,26 +47,6 @@ def image_paths(path: Path) -> list[Path]:
     if not images:
         raise ValueError(f"folder {path} holds no {'/'.join(IMAGE_EXTENSIONS)} images")
     return images
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; ValueError naming the file when it cannot be decoded."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError(f"{path}: not a readable image")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def camera_intrinsics(path: Path) -> tuple[np.ndarray, int, int]:
-    """K (3, 3) and (width, height) from a BOP camera.json."""
-    try:
-        cam = json.loads(path.read_text())
-        K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
-        return K, int(cam["width"]), int(cam["height"])
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ValueError(
-            f"{path}: expected a BOP camera.json with fx, fy, cx, cy, width, height ({err})"
-        ) from err
 
 
 def intrinsics_for(
@@ -98,9 +75,7 @@ def image_id(path: Path, index: int) -> int:
 
 def read_depth(path: Path, depth_scale: float, size: tuple[int, int]) -> torch.Tensor:
     """(H, W) metres from a BOP depth PNG (value * depth_scale = mm); ValueError when unreadable or mis-sized."""
-    depth = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
-    if depth is None:
-        raise ValueError(f"{path}: not a readable depth image")
+    depth = read_depth_png(path)
     if depth.shape[::-1] != tuple(size):
         raise ValueError(f"{path}: depth is {depth.shape[1]} x {depth.shape[0]}, the image {size[0]} x {size[1]}")
     return torch.from_numpy(depth.astype(np.float64) * depth_scale / 1000.0)
@@ -133,7 +108,7 @@ def detect(cfg: DictConfig) -> Path:
     )
     if cfg.intrinsics:
         source = to_absolute_path(cfg.intrinsics)
-        K, *size = camera_intrinsics(Path(source))
+        K, *size = read_camera_json(source)
     else:
         source, K, size = "of the checkpoint", np.asarray(meta["K"], float), (meta["width"], meta["height"])
     intrinsics = partial(intrinsics_for, K=K, size=tuple(size), source=source, scale=not cfg.intrinsics)

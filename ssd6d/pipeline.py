@@ -14,17 +14,17 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ssd6d.data.bop import load_frames, write_atomic, write_results_csv
+from ssd6d.data.bop import load_frames, write_results_csv
 from ssd6d.eval.report import evaluate_results
 from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import Detector
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.overlay import draw_detections
+from ssd6d.io import write_png
 from ssd6d.model.checkpoint import (
     checkpoint_object_names,
     model_from_checkpoint,
@@ -145,10 +145,3 @@ def renderer_for(renderer, models, width: int, height: int):
         renderer.resize(width, height)
     return renderer
 
-
-def write_png(path: Path, rgb: np.ndarray) -> None:
-    """Atomic PNG write of an (H, W, 3) uint8 RGB image."""
-    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise ValueError(f"could not encode the overlay of {path.name}")
-    write_atomic(Path(path), data.tobytes())

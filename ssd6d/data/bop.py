@@ -24,7 +24,6 @@ import csv
 import io
 import json
 import math
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,9 +34,10 @@ import numpy as np
 import torch
 import trimesh
 
+from ssd6d.io import IMAGE_EXTENSIONS, read_depth_png, read_rgb, write_atomic
+
 MM_PER_M = 1000.0
 _NO_BOX = (-1.0, -1.0, -1.0, -1.0)  # BOP's box for an instance without visible pixels
-_RGB_EXTENSIONS = (".png", ".jpg", ".jpeg")
 # A BOP object is between a millimetre and 100 m across; a diameter outside means wrong units.
 _PLAUSIBLE_DIAMETER_MM = (1.0, 1e5)
 _EXTENT_TOLERANCE = 0.1  # relative mismatch allowed between a mesh's extent and models_info's size
@@ -61,14 +61,6 @@ def _read_json(path: Path) -> Any:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise BopFormatError(f"{path}: not valid JSON ({err})") from err
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -326,21 +318,20 @@ class Frame:
 
     def read_rgb(self) -> torch.Tensor:
         """The image as a (3, H, W) float32 RGB tensor in [0, 1] (grey images are repeated)."""
-        if not self.rgb_path.is_file():
-            raise BopFormatError(f"{self.rgb_path}: image file not found")
-        image = cv2.imread(str(self.rgb_path), cv2.IMREAD_COLOR)  # BGR uint8, grey repeated
-        if image is None:
-            raise BopFormatError(f"{self.rgb_path}: not a readable image")
-        rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        try:
+            rgb = read_rgb(self.rgb_path)
+        except ValueError as err:
+            raise BopFormatError(str(err)) from err
         return torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0
 
     def read_depth(self) -> torch.Tensor | None:
         """The depth image as a (H, W) float32 tensor in metres (0 = no measurement), None if absent."""
         if self.depth_path is None:
             return None
-        depth = cv2.imread(str(self.depth_path), cv2.IMREAD_UNCHANGED)
-        if depth is None or depth.ndim != 2:
-            raise BopFormatError(f"{self.depth_path}: expected a single-channel depth PNG")
+        try:
+            depth = read_depth_png(self.depth_path)
+        except ValueError as err:
+            raise BopFormatError(str(err)) from err
         return torch.from_numpy(depth.astype(np.float32) * (self.depth_scale / MM_PER_M))
 
 
@@ -372,7 +363,7 @@ def _parse_instance(gt: Any, info: Any | None, where: str, info_where: str) -> G
 def _image_files(folder: Path) -> dict[int, Path]:
     """``{im_id: path}`` of the images named ``%06d.<ext>`` in ``folder``."""
     return {
-        int(p.stem): p for p in folder.iterdir() if p.suffix.lower() in _RGB_EXTENSIONS and p.stem.isdigit()
+        int(p.stem): p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.stem.isdigit()
     }
 
 

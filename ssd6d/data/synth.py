@@ -28,9 +28,10 @@ import torch
 import trimesh
 
 from ssd6d.data.backgrounds import BackgroundPool
-from ssd6d.data.bop import GtInstance, ObjectModel, write_atomic
+from ssd6d.data.bop import GtInstance, ObjectModel
 from ssd6d.geometry.rotation import nearest_view_inplane, ray_rotation, rotation_from_view_inplane
 from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.io import write_atomic
 
 # LM-O's Kinect: the default camera, its focal length scaled with the image width.
 KINECT_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from ssd6d.data.bop import write_atomic
+from ssd6d.io import write_atomic
 
 
 def _figure() -> tuple[Figure, object]:

@@ -13,7 +13,7 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from ssd6d.data.bop import write_atomic
+from ssd6d.io import write_atomic
 
 BOP_COLUMNS = ("AR_VSD", "AR_MSSD", "AR_MSPD", "AR")
 PAPER_COLUMNS = ("F1", "IoU", "VSS", "ADD", "ADD-S")

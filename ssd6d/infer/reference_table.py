@@ -16,7 +16,6 @@ box is the same.
 from __future__ import annotations
 
 import hashlib
-import os
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from torch import Tensor
 
 from ssd6d.geometry.box_translation import reference_boxes
 from ssd6d.geometry.rotation import rotation_from_view_inplane
+from ssd6d.io import atomic_path
 
 DEFAULT_CACHE_DIR = Path("~/.cache/ssd6d")
 # Bump when the stored content or its computation changes, so old cache files are not read.
@@ -90,10 +90,8 @@ class ReferenceTable:
         return table
 
     def _save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        torch.save({name: getattr(self, name) for name in _FIELDS}, tmp)
-        os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the complete new one
+        with atomic_path(path) as tmp:  # a concurrent reader sees the old file or the complete new one
+            torch.save({name: getattr(self, name) for name in _FIELDS}, tmp)
 
     @classmethod
     def _load(cls, path: Path) -> ReferenceTable:

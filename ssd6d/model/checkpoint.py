@@ -51,6 +51,7 @@ import trimesh
 from torch import nn
 
 from ssd6d.data.bop import ObjectModel, load_models
+from ssd6d.io import atomic_path
 from ssd6d.model.backbone import BACKBONES, build_backbone
 from ssd6d.model.ssd6d import SSD6D
 
@@ -336,13 +337,8 @@ def save_checkpoint(
 
 def _write(path: str | Path, payload: dict) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -34,11 +34,11 @@ import torch
 import trimesh
 from torch import Tensor
 
-from ssd6d.data.bop import write_atomic
 from ssd6d.geometry.camera import backproject_points
 from ssd6d.geometry.rotation import lookat_rotation
 from ssd6d.geometry.views import view_sphere
 from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR
+from ssd6d.io import write_atomic
 from ssd6d.refine.hypotheses import contour_samples, lift_to_model, render_hypotheses, sample_pixels
 
 _CACHE_FORMAT = 1  # bump when the stored content or its computation changes

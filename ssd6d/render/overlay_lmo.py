@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ import skimage.io
 import skimage.util
 import trimesh
 
+from ssd6d.io import atomic_path
 from ssd6d.render.overlay import overlay_masks
 from ssd6d.render.renderer import Renderer
 
@@ -44,9 +44,8 @@ def main() -> None:
     parser.add_argument("out", type=Path)
     args = parser.parse_args()
     picture = skimage.util.img_as_ubyte(render_lmo_overlay(args.lmo_dir))
-    tmp = args.out.with_name(args.out.stem + ".tmp" + args.out.suffix)
-    skimage.io.imsave(tmp, picture, check_contrast=False)
-    os.replace(tmp, args.out)  # atomic: no half-written picture
+    with atomic_path(args.out) as tmp:  # no half-written picture
+        skimage.io.imsave(tmp, picture, check_contrast=False)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import math
 import multiprocessing
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ from tqdm import tqdm
 
 from ssd6d.geometry.rotation import rotation_from_view_inplane
 from ssd6d.geometry.views import view_sphere
+from ssd6d.io import atomic_path
 
 _CACHE_FORMAT = 2
 CROP_MARGIN_PX = 1.5  # the bounding sphere's image stays this far inside the crop
@@ -214,9 +214,7 @@ def load_or_render_view_bank(
                             payload["alpha"], payload["K"])
     bank = render_view_bank(meshes, config, progress, workers)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        torch.save({"obj_ids": list(bank.obj_ids), "views": bank.views, "distances": bank.distances, "rgb": bank.rgb,
-                        "alpha": bank.alpha, "K": bank.K}, tmp)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            torch.save({"obj_ids": list(bank.obj_ids), "views": bank.views, "distances": bank.distances,
+                        "rgb": bank.rgb, "alpha": bank.alpha, "K": bank.K}, tmp)
     return bank

@@ -49,7 +49,7 @@ def plot_training_curves(runs: dict[str, str | Path], out: str | Path, smooth: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ssd6d.data.bop import write_atomic
+    from ssd6d.io import write_atomic
 
     fig, axes = plt.subplots(len(runs), len(PANELS), figsize=(4.2 * len(PANELS), 3.2 * len(runs)), squeeze=False)
     for row, (label, run_dir) in zip(axes, runs.items()):

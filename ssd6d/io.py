@@ -1,0 +1,85 @@
+"""Files in and out: atomic writes, and the image, depth and camera readers every entry point shares.
+
+Every output (checkpoints, caches, result CSVs, datasets, pictures) is written to a temporary name in
+its folder and renamed when complete, so a reader sees the old file or the whole new one, never a part.
+Readers raise ``ValueError`` naming the file and what was expected. Images are (H, W, 3) uint8 RGB here;
+depth PNG values are returned raw (the caller knows the depth scale). Units: BOP camera.json is pixels.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path next to ``path`` to write to; renamed to ``path`` when the block ends without an
+    error, removed when it raises. ``with atomic_path(p) as tmp: torch.save(obj, tmp)``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")  # suffix kept: writers infer formats
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_atomic(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder, then rename."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def encode_png(rgb: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 RGB image."""
+    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError(f"could not encode a {rgb.shape} {rgb.dtype} image as PNG")
+    return data.tobytes()
+
+
+def write_png(path: str | Path, rgb: np.ndarray) -> None:
+    """Atomic PNG write of an (H, W, 3) uint8 RGB image."""
+    write_atomic(path, encode_png(rgb))
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an image file (grey images repeated); ValueError naming the file when it is
+    missing or cannot be decoded."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: image file not found")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)  # BGR uint8
+    if image is None:
+        raise ValueError(f"{path}: not a readable image")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_png(path: str | Path) -> np.ndarray:
+    """(H, W) raw values of a single-channel (16-bit) depth PNG; ValueError naming the file otherwise."""
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.ndim != 2:
+        raise ValueError(f"{path}: expected a single-channel depth PNG")
+    return depth
+
+
+def read_camera_json(path: str | Path) -> tuple[np.ndarray, int, int]:
+    """K (3, 3) and (width, height) from a BOP camera.json (fx, fy, cx, cy, width, height)."""
+    try:
+        cam = json.loads(Path(path).read_text())
+        K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
+        return K, int(cam["width"]), int(cam["height"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"{path}: expected a BOP camera.json with fx, fy, cx, cy, width, height ({err})"
+        ) from err
