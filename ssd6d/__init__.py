@@ -9,4 +9,6 @@ Conventions used everywhere in the package (see README and ../shared/DESIGN.md):
 - Images are ``(B, 3, H, W)`` float RGB in [0, 1]; intrinsics ``K`` are ``(B, 3, 3)``.
 """
 
+import ssd6d.environment  # noqa: F401  (first: the OpenGL/threads environment, before anything loads GL)
+
 __version__ = "0.1.0"

@@ -16,15 +16,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-import torch._dynamo
 from kornia.geometry.conversions import vector_to_skew_symmetric_matrix
 from torch import Tensor
 from torch.func import jacfwd
 
 from ssd6d.refine.hypotheses import apply_pose_update
-
-# torch's forward-mode AD imports torch._dynamo, and with it triton, on first use; importing triton after an
-# EGL context exists segfaults the process (Mesa EGL + triton 3.8), so it is imported here, before any render.
 
 # Relative Tikhonov term: keeps the 6x6 system solvable when a direction is unobserved (e.g. depth from
 # a contour, or a hypothesis without valid residuals, whose step is then exactly zero).

@@ -15,7 +15,6 @@ FIX = (
 
 
 def main() -> int:
-    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     try:
         import numpy as np
         import pyrender

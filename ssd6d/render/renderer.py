@@ -27,17 +27,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import trimesh
 
+from ssd6d.environment import before_gl_context  # also sets PYOPENGL_PLATFORM, LP_NUM_THREADS: see there
+
 if TYPE_CHECKING:
     from typing_extensions import Self
-
-# Must be set before pyrender / PyOpenGL are imported: it selects the headless EGL backend.
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-# Mesa's software rasteriser (llvmpipe) renders with a thread pool created with the first context. A
-# process forked after that inherits the GL state but not the threads, and even a context of its own hangs
-# on its first read-back (DataLoader workers, multiprocessing pools). With LP_NUM_THREADS=0 llvmpipe
-# rasterises in the calling thread, so forked children that open their own Renderer work; parallelism
-# comes from worker processes instead. Must be set before the first context; a user's own value wins.
-os.environ.setdefault("LP_NUM_THREADS", "0")
 
 EGL_FIX = "apt-get install libegl1 libgl1-mesa-dri libegl-mesa0"
 Z_NEAR = 0.02  # metres; with a 24-bit depth buffer this keeps depth steps < 0.1 mm at 5 m
@@ -287,6 +280,7 @@ class Renderer:
         if self._gl is not None:
             self._check_process()
             return self
+        before_gl_context()
         try:
             self._gl = self._pyrender.OffscreenRenderer(self.width, self.height)
         except Exception as err:

@@ -1,0 +1,58 @@
+"""The OpenGL/threads environment (``ssd6d.environment``) holds whatever order the modules are imported in.
+
+Each case runs in a fresh interpreter without PYOPENGL_PLATFORM / LP_NUM_THREADS set. The orders are the
+ones that used to matter: rendering before the refinement's first forward-mode Jacobian (torch then
+imported triton after an EGL context existed: a segfault), and the renderer imported before anything
+had set PYOPENGL_PLATFORM.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+RENDER = """
+import numpy as np, trimesh
+from ssd6d.render.renderer import Renderer
+renderer = Renderer({1: trimesh.creation.box((0.1, 0.1, 0.1))}, 64, 48)
+K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
+assert renderer.render([1], np.eye(3)[None], np.array([[0, 0, 0.5]]), K).masks_visib.sum() > 100
+"""
+JACOBIAN = """
+import torch
+from torch.func import jacfwd
+assert torch.allclose(jacfwd(torch.sin)(torch.zeros(3)), torch.eye(3))
+"""
+ENVIRONMENT = """
+import os
+assert os.environ["PYOPENGL_PLATFORM"] == "egl" and os.environ["LP_NUM_THREADS"] == "0", dict(os.environ)
+"""
+
+
+def run_fresh(code: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYOPENGL_PLATFORM", "LP_NUM_THREADS")}
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.mark.parametrize("before, after", [
+    # rendering in a process that imports the refinement (torch._dynamo, triton) only afterwards
+    ([], ["ssd6d.refine"]),
+    ([], ["ssd6d.pipeline"]),  # the network (timm imports torch._dynamo too)
+    (["ssd6d.detect", "ssd6d.data.synth"], ["ssd6d.refine.robust_lm"]),
+], ids=["render-then-refine", "render-then-network", "entry-point-first"])
+def test_render_then_refine_works_in_any_import_order(before, after):
+    imports = lambda names: "".join(f"import {name}\n" for name in names)  # noqa: E731
+    code = imports(before) + RENDER + ENVIRONMENT + imports(after) + JACOBIAN + "print('done')"
+    result = run_fresh(code)
+    assert result.returncode == 0 and result.stdout.strip().endswith("done"), (
+        f"exit {result.returncode} (-11: segfault)\n{result.stderr[-2000:]}")
+
+
+def test_a_users_own_values_win():
+    code = "import os; os.environ['LP_NUM_THREADS'] = '2'\nimport ssd6d.render\nprint(os.environ['LP_NUM_THREADS'])"
+    assert run_fresh(code).stdout.strip() == "2"
