@@ -35,7 +35,7 @@ assert os.environ["PYOPENGL_PLATFORM"] == "egl" and os.environ["LP_NUM_THREADS"]
 
 def run_fresh(code: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("PYOPENGL_PLATFORM", "LP_NUM_THREADS")}
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True,
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], check=False, env=env, capture_output=True,
                           text=True, timeout=300)
 
 
@@ -46,7 +46,7 @@ def run_fresh(code: str) -> subprocess.CompletedProcess:
     (["ssd6d.detect", "ssd6d.data.synth"], ["ssd6d.refine.robust_lm"]),
 ], ids=["render-then-refine", "render-then-network", "entry-point-first"])
 def test_render_then_refine_works_in_any_import_order(before, after):
-    imports = lambda names: "".join(f"import {name}\n" for name in names)  # noqa: E731
+    imports = lambda names: "".join(f"import {name}\n" for name in names)
     code = imports(before) + RENDER + ENVIRONMENT + imports(after) + JACOBIAN + "print('done')"
     result = run_fresh(code)
     assert result.returncode == 0 and result.stdout.strip().endswith("done"), (
