@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --upgrade -q pip
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,launchers]'
 	@touch $@
 
 check-egl: install
@@ -29,5 +29,6 @@ check-egl: install
 lint: install
 	$(PY) -m ruff check ssd6d tests benchmarks
 
+# The LM-O benchmarks read the slice from SSD6D_LMO_DIR (or --lmo-dir): make bench SSD6D_LMO_DIR=../shared/data/lmo
 bench: install check-egl
 	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done

@@ -6,17 +6,19 @@ demo's setting on two cores); the whole loop also with two.
 The view bank is rendered once first (its time is printed, then it is cached in a temporary folder and
 excluded from the rates). "with prefetch" is the whole loop as training runs it: the next batch composed in
 a background thread during the step, so the ratio that matters is composition rate / consumption rate.
-Run: python benchmarks/bench_compose.py [steps]
+Run: python benchmarks/bench_compose.py [steps]   (no data needed: the demo models shipped in the package)
 """
 
-import sys
+import argparse
 import tempfile
 import time
+from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
 from ssd6d.assets import LMO_DEMO_ROOT
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.augment import PhotometricAugment
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.checkpoint import build_ssd6d
@@ -32,7 +34,7 @@ SETTINGS = {  # name: (image size, batch size, backbone)
 
 
 def data_for(image_size: int, cache_dir: str) -> SyntheticTrainingData:
-    demo = OmegaConf.load("conf/exp/demo.yaml").data
+    demo = OmegaConf.load(Path(CONF_DIR) / "exp" / "demo.yaml").data
     return SyntheticTrainingData(
         LMO_DEMO_ROOT, image_size, obj_ids=[1, 9, 11], val_images=1, width=160, height=120, view_level=1,
         inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0,
@@ -109,4 +111,6 @@ def main(steps: int = 20) -> None:
 
 
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:]))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("steps", nargs="?", type=int, default=20, help="timed steps per setting (default 20)")
+    main(parser.parse_args().steps)

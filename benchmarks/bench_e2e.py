@@ -1,7 +1,7 @@
 """End-to-end SSD-6D cost of one 640 x 480 LM-O image, stage by stage, for both backbones; backbone FLOPs and
 achieved FLOP/s; and the network's prediction time against the number of objects it is built for.
 
-    PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_e2e.py [--lmo /work/shared/data/lmo] [--threads 1]
+    PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_e2e.py [--lmo-dir $SSD6D_LMO_DIR] [--threads 1]
         [--repeats 5] [--inception-repeats 1] [--devices cpu cuda]
 
 Stages (the path of ``ssd6d.detect``): backbone and heads forward (random weights) of the image resized to
@@ -33,13 +33,14 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np
 import torch
 import torch.nn.functional as F
+from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 from scipy.spatial.transform import Rotation
 from torch.utils.flop_counter import FlopCounterMode
 
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.geometry.rotation import nearest_view_inplane
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import PoseDecoder, decode_detections, hypothesis_pool
+from ssd6d.infer import DecoderConfig, PoseDecoder, decode_detections, hypothesis_pool
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model import DEFAULT_ASPECT_RATIOS, SSD6D, PredictionHeads, boxes_per_location, build_backbone
 
@@ -50,6 +51,7 @@ BACKBONES = (("mobilenetv3_small_100", 160), ("inception_v4", 299))
 CLASS_COUNTS = (1, 8, 15, 30)
 PAGE = os.sysconf("SC_PAGE_SIZE")
 MB = 2**20
+LMO_NEEDS = ("models_eval", "test")  # the eval meshes and the first test frame
 
 
 def rss_bytes() -> int:
@@ -147,11 +149,7 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
         models,
         views,
         inplanes,
-        cache_dir=cache,
-        score_threshold=0.5,
-        top_views=3,
-        top_inplanes=3,
-        box_fit_iterations=3,
+        DecoderConfig(cache_dir=None if cache is None else str(cache), score_threshold=0.5),
     )
     gt = oracle_ground_truth(frame, obj_ids, views, inplanes, size, width, height)
     oracle = {
@@ -252,7 +250,7 @@ def scalability_rows(name, size, maps, model, t_backbone, device, views, inplane
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lmo", default=os.environ.get("SSD6D_LMO_DIR", "/work/shared/data/lmo"))
+    add_lmo_dir_argument(parser, LMO_NEEDS)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads on the CPU")
     parser.add_argument(
         "--repeats", type=int, default=5, help="timed runs per stage (small backbone, refinement)"
@@ -264,12 +262,13 @@ def main() -> None:
         "--devices", nargs="+", default=["cpu", "cuda"], help="cuda is skipped when unavailable"
     )
     args = parser.parse_args()
+    lmo_dir = checked_lmo_dir(parser, args.lmo_dir, LMO_NEEDS)
     torch.set_num_threads(args.threads)
     devices = [torch.device(d) for d in args.devices if d != "cuda" or torch.cuda.is_available()]
 
-    models = load_models(args.lmo, "models_eval")
+    models = load_models(lmo_dir, "models_eval")
     obj_ids = sorted(models)
-    frame = load_frames(args.lmo)[0]
+    frame = load_frames(lmo_dir)[0]
     image, K = frame.read_rgb(), torch.from_numpy(frame.K)
     views, inplanes = view_sphere(3), inplane_angles()
     print(

@@ -1,10 +1,10 @@
 """Evaluation speed: time to score 1,000 pose estimates with ADD, ADD-S, MSSD, MSPD, VSD (640 x 480).
 
-    .venv/bin/python benchmarks/bench_eval.py [--estimates 1000] [--threads N]
+    .venv/bin/python benchmarks/bench_eval.py [--estimates 1000] [--threads N] [--lmo-dir $SSD6D_LMO_DIR]
 
-Model points: the LM-O driller's eval mesh (10,215 vertices) and the ape's (2,825) when SSD6D_LMO_DIR is set,
-else random points of the same counts. Poses: GT near 1 m, estimates with a few cm / degrees of noise.
-VSD runs on synthetic 640 x 480 depth maps (planes with a bump) in blocks of 16 pairs. Prints a table.
+Model points: the LM-O driller's eval mesh (10,215 vertices) and the ape's (2,825) with LM-O data (--lmo-dir,
+by default $SSD6D_LMO_DIR), else random points of the same counts. Poses: GT near 1 m, estimates with a few
+cm / degrees of noise. VSD runs on synthetic 640 x 480 depth maps (planes with a bump) in blocks of 16 pairs. Prints a table.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 from scipy.spatial.transform import Rotation
 
 from ssd6d.eval.bop import match_greedy, mspd, mssd, symmetry_transformations, vsd
@@ -24,12 +25,11 @@ from ssd6d.eval.pose import add, adds
 K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
 
 
-def model_points(n_points: int, obj_id: int) -> tuple[np.ndarray, str]:
-    root = os.environ.get("SSD6D_LMO_DIR")
-    if root and (Path(root) / "models_eval" / f"obj_{obj_id:06d}.ply").is_file():
+def model_points(n_points: int, obj_id: int, lmo_dir: Path | None) -> tuple[np.ndarray, str]:
+    if lmo_dir is not None:
         import trimesh
 
-        mesh = trimesh.load(Path(root) / "models_eval" / f"obj_{obj_id:06d}.ply", process=False)
+        mesh = trimesh.load(lmo_dir / "models_eval" / f"obj_{obj_id:06d}.ply", process=False)
         return np.asarray(mesh.vertices) / 1000.0, f"LM-O obj {obj_id} ({len(mesh.vertices)} pts)"
     rng = np.random.default_rng(obj_id)
     return rng.normal(size=(n_points, 3)) * 0.05, f"random ({n_points} pts)"
@@ -83,7 +83,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--estimates", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    add_lmo_dir_argument(parser, ("models_eval",), optional="random model points")
     args = parser.parse_args()
+    lmo_dir = checked_lmo_dir(parser, args.lmo_dir, ("models_eval",), optional=True)
     if args.threads:
         torch.set_num_threads(args.threads)
     n = args.estimates
@@ -95,8 +97,8 @@ def main() -> None:
 
     rows = []
     for obj_id, n_points in ((1, 2825), (8, 10215)):
-        rows += point_metric_rows(*model_points(n_points, obj_id), (R_e, t_e, R_g, t_g), no_sym, one_sym)
-    points, label = model_points(2825, 1)
+        rows += point_metric_rows(*model_points(n_points, obj_id, lmo_dir), (R_e, t_e, R_g, t_g), no_sym, one_sym)
+    points, label = model_points(2825, 1, lmo_dir)
     rows.append((f"MSSD continuous (315 rotations), {label}",
                  timed(lambda: mssd(R_e, t_e, R_g, t_g, points, cont_sym))))
     errors = rng.random((n, 1))

@@ -4,7 +4,7 @@ detections, next to the backbone forward it follows, on this CPU.
 Network outputs are oracle outputs (``ssd6d.infer.oracle``) of N non-overlapping instances of the eight
 LM-O objects, at level-3 views (337) and 19 in-plane bins, with each backbone's own default boxes.
 
-    .venv/bin/python benchmarks/bench_infer.py [--lmo /work/shared/data/lmo] [--threads 1] [--repeats 20] [--box-fit 3]
+    .venv/bin/python benchmarks/bench_infer.py [--lmo-dir $SSD6D_LMO_DIR] [--threads 1] [--repeats 20] [--box-fit 3]
 """
 
 from __future__ import annotations
@@ -15,10 +15,11 @@ import tempfile
 import time
 
 import torch
+from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 
 from ssd6d.data.bop import load_models
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import PoseDecoder
+from ssd6d.infer import DecoderConfig, PoseDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, default_boxes, linear_scales
@@ -54,13 +55,14 @@ def grid_ground_truth(n: int, size: int, num_classes: int, num_views: int, num_i
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lmo", default="/work/shared/data/lmo", help="BOP LM-O root (models_eval meshes)")
+    add_lmo_dir_argument(parser, ("models_eval",))
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--box-fit", type=int, default=3, help="box_fit_iterations of the translations")
     args = parser.parse_args()
+    lmo_dir = checked_lmo_dir(parser, args.lmo_dir, ("models_eval",))
     torch.set_num_threads(args.threads)
-    models = load_models(args.lmo, "models_eval")
+    models = load_models(lmo_dir, "models_eval")
     obj_ids = sorted(models)
     views, inplanes = view_sphere(3), inplane_angles()
     K = torch.tensor([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -90,9 +92,8 @@ def main() -> None:
                 models,
                 views,
                 inplanes,
-                cache_dir=cache,
-                score_threshold=0.5,
-                box_fit_iterations=args.box_fit,
+                DecoderConfig(cache_dir=None if cache is None else str(cache), score_threshold=0.5,
+                              box_fit_iterations=args.box_fit),
             )
             for n in (1, 5, 20):
                 gt = grid_ground_truth(n, size, len(obj_ids), len(views), len(inplanes))

@@ -1,6 +1,6 @@
 """Refinement and verification of the 72 hypotheses of one LM-O frame, against the network forward.
 
-    PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_refine.py [--lmo $SSD6D_LMO_DIR] [--repeats 3]
+    PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_refine.py [--lmo-dir $SSD6D_LMO_DIR] [--repeats 3]
 
 The frame, the 8 detections and their 3 x 3 pools are ``bench_e2e.py``'s (oracle outputs of the ground truth
 through the real decoder and pool, LM-O scene 2 image 3, 640 x 480); depth is the ground-truth render (the
@@ -24,7 +24,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np
 import torch
 import torch.nn.functional as F
-from bench_e2e import MB, measure, network_stages
+from bench_e2e import LMO_NEEDS, MB, measure, network_stages
+from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.geometry.views import inplane_angles, view_sphere
@@ -44,14 +45,15 @@ BACKBONE, SIZE = "mobilenetv3_small_100", 160
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lmo", default=os.environ.get("SSD6D_LMO_DIR", "/work/shared/data/lmo"))
+    add_lmo_dir_argument(parser, LMO_NEEDS)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    lmo_dir = checked_lmo_dir(parser, args.lmo_dir, LMO_NEEDS)
     torch.set_num_threads(1)
     cpu = torch.device("cpu")
-    models = load_models(args.lmo, "models_eval")
+    models = load_models(lmo_dir, "models_eval")
     obj_ids = sorted(models)
-    frame = load_frames(args.lmo)[0]
+    frame = load_frames(lmo_dir)[0]
     image, K = frame.read_rgb(), torch.from_numpy(frame.K)
     views, inplanes = view_sphere(3), inplane_angles()
     with tempfile.TemporaryDirectory() as cache:

@@ -1,16 +1,17 @@
 """Renders per second of ssd6d.render.Renderer at 299x299 and 640x480 with 1 and 5 objects.
 
-Uses LM-O models when SSD6D_LMO_DIR is set, trimesh primitives otherwise. Each render makes the
-shaded pass, the label pass and (for N > 1) one silhouette pass per object; "masks only" skips the
-shaded pass (rgb=False). Run: python benchmarks/bench_render.py
+Uses LM-O models with LM-O data (--lmo-dir, by default $SSD6D_LMO_DIR), trimesh primitives otherwise. Each
+render makes the shaded pass, the label pass and (for N > 1) one silhouette pass per object; "masks only" skips
+the shaded pass (rgb=False). Run: python benchmarks/bench_render.py [--lmo-dir $SSD6D_LMO_DIR]
 """
 
-import os
+import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 from scipy.spatial.transform import Rotation
 
 from ssd6d.render import Renderer
@@ -20,10 +21,9 @@ SIZES = [(299, 299), (640, 480)]
 REPEATS = 20
 
 
-def load_meshes() -> tuple[dict[int, trimesh.Trimesh], str]:
-    root = os.environ.get("SSD6D_LMO_DIR")
-    if root:
-        models = Path(root) / "models"
+def load_meshes(lmo_dir: Path | None) -> tuple[dict[int, trimesh.Trimesh], str]:
+    if lmo_dir is not None:
+        models = lmo_dir / "models"
         meshes = {i: trimesh.load(models / f"obj_{i:06d}.ply").apply_scale(0.001) for i in LMO_IDS}
         return meshes, "LM-O models"
     primitives = [
@@ -33,7 +33,7 @@ def load_meshes() -> tuple[dict[int, trimesh.Trimesh], str]:
         trimesh.creation.capsule(height=0.06, radius=0.03),
         trimesh.creation.torus(0.04, 0.015),
     ]
-    return dict(zip(LMO_IDS, primitives)), "trimesh primitives (SSD6D_LMO_DIR unset)"
+    return dict(zip(LMO_IDS, primitives)), "trimesh primitives (no --lmo-dir, SSD6D_LMO_DIR unset)"
 
 
 def scene(n: int, width: int, height: int):
@@ -54,7 +54,10 @@ def renders_per_second(renderer: Renderer, args, rgb: bool) -> float:
 
 
 def main() -> None:
-    meshes, source = load_meshes()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_lmo_dir_argument(parser, ("models",), optional="trimesh primitives")
+    args = parser.parse_args()
+    meshes, source = load_meshes(checked_lmo_dir(parser, args.lmo_dir, ("models",), optional=True))
     faces = sum(len(m.faces) for m in meshes.values())
     print(f"meshes: {source}, {faces} faces in the 5 objects; {REPEATS} renders per cell")
     print(f"{'size':>9} {'objects':>7} {'rgb+depth+masks /s':>19} {'depth+masks /s':>15}")

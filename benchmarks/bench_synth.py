@@ -1,27 +1,27 @@
 """Synthetic-data throughput: images/s of write_synthetic_dataset with 1 and 2 worker processes at
-299x299 and 640x480 (LM-O models when SSD6D_LMO_DIR is set, else trimesh primitives).
+299x299 and 640x480 (LM-O models with LM-O data: --lmo-dir, by default $SSD6D_LMO_DIR; else trimesh
+primitives).
 
 Worker start-up (spawn, imports, mesh upload) is measured separately and excluded from the rate.
-Run: python benchmarks/bench_synth.py [images_per_setting]
+Run: python benchmarks/bench_synth.py [images_per_setting] [--lmo-dir $SSD6D_LMO_DIR]
 """
 
-import os
-import sys
+import argparse
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 
 from ssd6d.data.bop import load_models, object_model_from_mesh
 from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
 
 
-def models():
-    root = os.environ.get("SSD6D_LMO_DIR")
-    if root:
-        return load_models(root, "models"), "LM-O models (8)"
+def models(lmo_dir: Path | None):
+    if lmo_dir is not None:
+        return load_models(lmo_dir, "models"), "LM-O models (8)"
     meshes = [trimesh.creation.box(extents=(0.08, 0.06, 0.05)), trimesh.creation.icosphere(4, 0.04),
               trimesh.creation.cylinder(0.03, 0.1, sections=64), trimesh.creation.torus(0.04, 0.015)]
     for m in meshes:
@@ -44,8 +44,13 @@ def rate(generator: SceneGenerator, workers: int, count: int) -> tuple[float, fl
     return count / max(total - startup, 1e-9), startup
 
 
-def main(count: int = 24) -> None:
-    objects, name = models()
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("count", nargs="?", type=int, default=24, help="images per setting (default 24)")
+    add_lmo_dir_argument(parser, ("models",), optional="trimesh primitives")
+    args = parser.parse_args()
+    count = args.count
+    objects, name = models(checked_lmo_dir(parser, args.lmo_dir, ("models",), optional=True))
     print(f"synthesis throughput, {name}, 1-4 objects per image, {count} images per setting")
     print(f"{'size':>9} {'workers':>8} {'images/s':>9} {'start-up s':>11}")
     for width, height in [(299, 299), (640, 480)]:
@@ -56,4 +61,4 @@ def main(count: int = 24) -> None:
 
 
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:]))
+    main()

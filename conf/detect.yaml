@@ -2,6 +2,7 @@
 # python -m ssd6d.detect checkpoint=lmo input=path/to/photos   (the LM-O checkpoint shipped in the package)
 # Writes <out_dir>/results.csv (BOP results, best pose per detection) and <out_dir>/overlays/<image>.png.
 defaults:
+  - infer: default       # thresholds, NMS, pool size (every setting: conf/infer/default.yaml)
   - refine: none         # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
   - _self_                 # (every setting: conf/refine/base.yaml, e.g. refine.rgb.n_rounds=4)
 
@@ -22,19 +23,6 @@ depth: null              # a folder of BOP depth PNGs named like the images (for
 depth_scale: 1.0         # depth PNG value * depth_scale = millimetres (BOP's scene_camera depth_scale)
 overlays: true
 render_outlines: true    # the best poses' model outlines (needs headless OpenGL); false = boxes and axes only
-
-infer:
-  score_threshold: 0.5   # one value or one per class (in the checkpoint's obj_ids order)
-  nms_iou: 0.45
-  top_k: 100
-  pre_nms_top_k: 1000
-  top_views: 3
-  top_inplanes: 3
-  off_axis: true         # networks are trained on ray-relative labels; false only for old
-                         # checkpoints trained on on-axis labels
-  box_fit_iterations: 3
-  z_ref: 0.5
-  cache_dir: ~/.cache/ssd6d   # reference tables; null = no cache
 
 hydra:
   run:

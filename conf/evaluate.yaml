@@ -1,4 +1,5 @@
-# python -m ssd6d.evaluate dataset_root=/path/to/bop/lmo results=runs/detect/<time>/results.csv
+# python -m ssd6d.evaluate dataset_root=/path/to/bop/lmo results=runs/detect/<time>/results.csv \
+#     detections=runs/detect/<time>/detections.json
 # Scores a BOP results CSV (ssd6d's or any method's) on a BOP dataset: per-object tables (Markdown, CSV),
 # metrics.json and PNG plots in out_dir.
 defaults:
@@ -6,6 +7,11 @@ defaults:
 
 dataset_root: ???        # BOP dataset root (models/ or models_eval/, <split>/<scene>/...)
 results: ???             # BOP results CSV: scene_id,im_id,obj_id,score,R,t,time
+detections: null         # BOP 2D detection results JSON (ssd6d.detect's detections.json, one box per estimate):
+                         # detection F1/AP from these network boxes; null = from the estimates' rendered poses
+                         # (then pose IoU is n/a: it would be 100 % by construction)
+targets: toolkit         # valid GT of the BOP recalls: toolkit = the inst_count most visible instances of
+                         # test_targets_bop19.json (the BOP leaderboard's rule); visib_fract = visib_fract >= 0.1
 split: test
 models_subdir: null      # null = models_eval/ when present (as BOP), else models/
 out_dir: runs/evaluate/${now:%Y-%m-%d_%H-%M-%S}

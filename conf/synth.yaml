@@ -1,8 +1,9 @@
 # python -m ssd6d.synth dataset_root=/path/to/bop/lmo out_dir=data/synth_lmo num_images=20000 workers=2
 # Renders the dataset's CAD models at random poses over background photos into a BOP-format dataset.
 # Poses are sampled as the picture shows them: the ray-relative pose R_rel (view, in-plane) in range at
-# view_level, then the position t, and R = R_ray(t) @ R_rel (see ssd6d/data/synth.py).
+# views.level, then the position t, and R = R_ray(t) @ R_rel (see ssd6d/data/synth.py).
 defaults:
+  - views: default
   - _self_
 
 dataset_root: ???        # a BOP dataset whose models/ are rendered
@@ -24,11 +25,7 @@ scene:
   min_objects: 1
   max_objects: 4
   distance_range: [0.35, 1.5]
-  hemisphere: true
-  view_level: 3          # ray-relative labels are guaranteed in the in-plane range at this view-sphere level
-  inplane_min_deg: -45.0
-  inplane_max_deg: 45.0
-  inplane_step_deg: 5.0
+  views: ${views}        # ray-relative labels are guaranteed in the in-plane range of these (conf/views/)
   min_visib_fract: 0.3
   min_visib_pixels: 50
   border_margin: 0.05

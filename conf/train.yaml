@@ -6,10 +6,12 @@
 # python -m ssd6d.train +exp=demo resume=runs/<time>           continue a run (a run directory or a .pt file)
 defaults:
   - data: composed
+  - views: default    # the (view, in-plane) classes (conf/views/): labels, scenes, checkpoint meta
   - model: small
   - loss: ssd6d
   - optim: adam
   - augment: photometric
+  - infer: default    # the test stage's decoding: thresholds, NMS, pool size (conf/infer/)
   - refine: rgb       # the test stage's refinement and verification (conf/refine/)
   - _self_
 
@@ -19,7 +21,8 @@ torch_threads: null   # intra-op CPU threads of the training process (null = tor
                       # CPU shared with loader workers, 1 avoids threads waiting on a busy core
 resume: null          # a run directory (its checkpoints/last.pt) or a checkpoint file; optim and train
                       # settings may change (printed), model, labels and data settings must match
-test: null            # after training, detect + refine (the refine group) + evaluate a BOP split (conf/exp/lmo.yaml)
+test: null            # after training, detect (the infer group) + refine (the refine group) + evaluate a BOP
+                      # split (conf/exp/lmo.yaml)
 
 train:
   steps: 20000

@@ -121,7 +121,7 @@ python -m ssd6d.ablation checkpoint=runs/demo/<time>/checkpoints/best.pt dataset
 **Parameters.** `ABLATION_DIR`: an ablation output folder (default: the newest under `runs/ablation/`, or
 `$SSD6D_ABLATION_DIR`). When `$SSD6D_CHECKPOINT` and `$SSD6D_DATASET` are set the ablation is run first,
 into `ABLATION_DIR`, with `$SSD6D_POOL_SIZES` (JSON), `$SSD6D_REFINE_MODES` (comma separated) and
-`$SSD6D_INFER` (JSON overrides of conf/detect.yaml's infer group)."""),
+`$SSD6D_INFER` (JSON overrides of conf/infer/default.yaml)."""),
     new_code_cell(
         """\
 import json

@@ -12,3 +12,13 @@ Conventions used everywhere in the package (see README and ../shared/DESIGN.md):
 import ssd6d.environment  # noqa: F401  (first: the OpenGL/threads environment, before anything loads GL)
 
 __version__ = "0.1.0"
+__all__ = ["Pose", "PoseDetector", "evaluate_results", "load_detector"]
+
+
+def __getattr__(name: str):
+    """The API (``ssd6d.api``) on first use: ``import ssd6d`` alone loads no torch."""
+    if name in __all__:
+        from ssd6d import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'ssd6d' has no attribute {name!r}")

@@ -18,7 +18,7 @@ says so). Everything goes to ``out_dir``: ``V{V}_R{R}_{mode}/results.csv`` and `
         "refine_modes=[none,rgb]" infer.score_threshold=0.3
 
 The command line is ``key=value`` pairs (OmegaConf dotlist) over ``ABLATION_DEFAULTS``; ``infer.*`` default
-to conf/detect.yaml's infer group. Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
+to conf/infer/'s (``DecoderConfig``). Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
 """
 
 from __future__ import annotations
@@ -28,16 +28,16 @@ import io
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 from omegaconf import OmegaConf
 
-from ssd6d.data.bop import Frame, load_frames, load_targets, write_results_csv
-from ssd6d.detect import CONF_DIR
+from ssd6d.data.bop import Frame, load_frames, load_targets, write_detections_json, write_results_csv
 from ssd6d.eval.report import evaluate_results
 from ssd6d.eval.tables import write_text_atomic
+from ssd6d.infer import DecoderConfig
 from ssd6d.pipeline import build_detector, detect_frames
 from ssd6d.refine import REFINE_MODES, RefineConfig
 
@@ -57,8 +57,8 @@ ABLATION_DEFAULTS = {
 
 
 def default_infer() -> dict:
-    """conf/detect.yaml's infer group (thresholds, NMS, pool size, reference-table cache)."""
-    return OmegaConf.to_container(OmegaConf.load(Path(CONF_DIR) / "detect.yaml").infer, resolve=True)
+    """conf/infer/'s defaults (thresholds, NMS, pool size, reference-table cache)."""
+    return asdict(DecoderConfig())
 
 
 def split_frames(root: Path, split: str) -> list[Frame]:
@@ -100,7 +100,7 @@ def pool_ablation(
     Args:
         checkpoint: an ssd6d checkpoint (.pt). dataset_root: a BOP dataset with ``models_subdir`` meshes.
         pool_sizes: (V, R) pairs, the infer group's top_views, top_inplanes. refine_modes: of "none", "rgb", "rgbd".
-        infer: conf/detect.yaml's infer options (default: that file's); top_views / top_inplanes are replaced.
+        infer: conf/infer/ options (default: DecoderConfig's); top_views / top_inplanes are replaced.
         eval_models_subdir, names: as evaluate_results' models_subdir and names.
         refine: the refinement settings, run with each mode of ``refine_modes``.
     Returns:
@@ -136,11 +136,14 @@ def pool_ablation(
             detector, _, models = build_detector(checkpoint, options, root, models_subdir)
             for mode in modes:
                 setting = out_dir / f"V{views}_R{inplanes}_{mode}"
+                boxes = []  # the network's boxes: detection F1 from them, pose IoU from the rendered poses
                 estimates, renderer, seconds = detect_frames(detector, models, frames, replace(refine, mode=mode),
-                                                             renderer=renderer)
+                                                             renderer=renderer, boxes=boxes)
                 write_results_csv(setting / "results.csv", estimates)
+                write_detections_json(setting / "detections.json", boxes)
                 report = evaluate_results(
-                    root, setting / "results.csv", setting / "eval", split, eval_models_subdir, names
+                    root, setting / "results.csv", setting / "eval", split, eval_models_subdir, names,
+                    detections=setting / "detections.json",
                 )
                 rows.append(
                     {

@@ -27,9 +27,11 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from ssd6d.assets import LMO_FRAMES_ROOT
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.synth import write_synthetic_dataset
-from ssd6d.detect import CONF_DIR
-from ssd6d.pipeline import refine_config, test_checkpoint
+from ssd6d.infer import DecoderConfig
+from ssd6d.pipeline import test_checkpoint
+from ssd6d.refine import RefineConfig
 from ssd6d.train import train
 
 TEST_SEED_OFFSET = 2_000_003  # test scenes come from their own stream (training: seed; validation: +1_000_003)
@@ -58,10 +60,11 @@ def run_demo(overrides: list[str]) -> dict:
     test_root = write_synthetic_dataset(run_dir / "test_data", data.generator, cfg.demo.test_images,
                                         seed=cfg.seed + TEST_SEED_OFFSET, split="test")
 
-    refine = refine_config(OmegaConf.to_container(cfg.refine, resolve=True))
+    refine = RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True))
+    infer = DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True))
     print(f"[3/5] detection, refinement ({refine.mode}) and verification; [4/5] evaluation")
     report = test_checkpoint(run_dir / "checkpoints" / "best.pt", test_root, run_dir,
-                             OmegaConf.to_container(cfg.demo.infer, resolve=True), "test", refine, DEMO_NAMES)
+                             infer, "test", refine, DEMO_NAMES)
     print(report["markdown"])
 
     real = cfg.demo.real_frames
@@ -69,7 +72,7 @@ def run_demo(overrides: list[str]) -> dict:
         print(f"[5/5] the shipped checkpoint {real.checkpoint!r} on {LMO_FRAMES_ROOT.name}: three real LM-O "
               f"frames (refine={real.refine})")
         real_report = test_checkpoint(real.checkpoint, LMO_FRAMES_ROOT, run_dir / "real_frames",
-                                      OmegaConf.to_container(real.infer, resolve=True), "test",
+                                      infer, "test",
                                       replace(refine, mode=real.refine))
         print(real_report["markdown"])
         print(f"overlays of the real frames: {run_dir / 'real_frames' / 'overlays'}")

@@ -9,7 +9,6 @@ and with ``intrinsics=null`` the camera is the checkpoint's training K scaled to
 from __future__ import annotations
 
 import time
-import warnings
 from functools import partial
 from pathlib import Path
 
@@ -19,22 +18,21 @@ import torch
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
-from ssd6d.data.bop import write_results_csv
+from ssd6d.configs import CONF_DIR
+from ssd6d.data.bop import write_detections_json, write_results_csv
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_png, read_rgb, write_png
 from ssd6d.model.checkpoint import resolve_checkpoint
 from ssd6d.pipeline import (
     build_detector,
     detect_image,
-    refine_config,
+    intrinsics_for,
     refine_templates,
     renderer_for,
 )
+from ssd6d.refine import RefineConfig
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 ON_ERROR = ("skip", "stop")
-# Scaling K by other factors in x and y than this apart changes the pixels' aspect: worth a warning.
-ANISOTROPY_TOLERANCE = 0.01
 
 
 def image_paths(path: Path) -> list[Path]:
@@ -47,26 +45,6 @@ def image_paths(path: Path) -> list[Path]:
     if not images:
         raise ValueError(f"folder {path} holds no {'/'.join(IMAGE_EXTENSIONS)} images")
     return images
-
-
-def intrinsics_for(
-    image_size: tuple[int, int], K: np.ndarray, size: tuple[int, int], source: str, scale: bool
-) -> np.ndarray:
-    """K for an image of ``image_size`` (W, H): ``K`` of ``size`` scaled to it (``scale``) or checked to match."""
-    (width, height), (k_width, k_height) = image_size, size
-    if (width, height) == (k_width, k_height):
-        return K
-    if not scale:
-        raise ValueError(
-            f"intrinsics {source} are for {k_width} x {k_height} images, but the image is {width} x {height}"
-        )
-    sx, sy = width / k_width, height / k_height
-    if abs(sx / sy - 1.0) > ANISOTROPY_TOLERANCE:
-        warnings.warn(
-            f"intrinsics {source} are for {k_width} x {k_height} images; scaled to {width} x {height} by "
-            f"{sx:.3g} in x and {sy:.3g} in y, which only holds if the images were resized that way "
-            "(else give intrinsics=<camera.json> of this camera)", stacklevel=2)
-    return K * np.array([[sx], [sy], [1.0]])
 
 
 def image_id(path: Path, index: int) -> int:
@@ -96,7 +74,7 @@ def detect(cfg: DictConfig) -> Path:
 
     A failing image is reported and skipped (``on_error=skip``) or ends the run (``stop``); either way
     ``results.csv`` holds the estimates of every image done."""
-    refine = refine_config(OmegaConf.to_container(cfg.refine, resolve=True))
+    refine = RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True))
     if refine.mode == "rgbd" and not cfg.depth:
         raise ValueError("refine=rgbd needs depth=<folder of depth PNGs named like the images>")
     if cfg.on_error not in ON_ERROR:
@@ -116,13 +94,14 @@ def detect(cfg: DictConfig) -> Path:
 
     out_dir = Path(to_absolute_path(cfg.out_dir))
     paths = image_paths(Path(to_absolute_path(cfg.input)))
-    renderer, estimates, failed = None, [], []
+    renderer, estimates, boxes, failed = None, [], [], []
     try:
         for index, path in enumerate(paths):
             try:
-                image_estimates, renderer = detect_one(cfg, detector, meta, models, path, index, intrinsics,
-                                                       (refine, templates), renderer, out_dir)
+                image_estimates, image_boxes, renderer = detect_one(cfg, detector, meta, models, path, index,
+                                                                    intrinsics, (refine, templates), renderer, out_dir)
                 estimates += image_estimates
+                boxes += image_boxes
             except Exception as err:  # one bad image must not cost the others their results
                 if cfg.on_error == "stop":
                     raise
@@ -131,6 +110,7 @@ def detect(cfg: DictConfig) -> Path:
     finally:  # also when a run stops: the images done keep their results
         csv_path = out_dir / "results.csv"
         write_results_csv(csv_path, estimates)
+        write_detections_json(out_dir / "detections.json", boxes)  # the network's 2D boxes, one per estimate
         print(f"{len(estimates)} pose estimates of {len(paths) - len(failed)} image(s): {csv_path}")
     if failed:
         print(f"{len(failed)} of {len(paths)} image(s) skipped (on_error=skip): {', '.join(n for n, _ in failed)}")
@@ -142,7 +122,7 @@ def detect(cfg: DictConfig) -> Path:
 
 def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, refinement, renderer, out_dir: Path):
     """Detect in one image (``refinement``: the RefineConfig and its templates) and write its overlay. Returns
-    its pose estimates and the (maybe new) renderer of the overlays."""
+    its pose estimates, their 2D detections (network boxes) and the (maybe new) renderer of the overlays."""
     rgb = read_rgb(path)
     height, width = rgb.shape[:2]
     K = intrinsics((width, height))
@@ -157,7 +137,9 @@ def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, 
         if cfg.render_outlines:
             renderer = renderer_for(renderer, models, width, height)
         write_png(out_dir / "overlays" / f"{path.stem}.png", draw_detections(rgb, detections, K, models, renderer))
-    return detections.to_pose_estimates(cfg.scene_id, image_id(path, index), seconds), renderer
+    im_id = image_id(path, index)
+    return (detections.to_pose_estimates(cfg.scene_id, im_id, seconds),
+            detections.to_detections_2d(cfg.scene_id, im_id, seconds), renderer)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="detect")

@@ -1,4 +1,5 @@
-"""``python -m ssd6d.evaluate``: score a BOP results CSV on a BOP dataset (see conf/evaluate.yaml).
+"""``python -m ssd6d.evaluate``: score a BOP results CSV (and the 2D detections that go with it, when given)
+on a BOP dataset (see conf/evaluate.yaml).
 
 Prints the per-object tables and writes them, metrics.json and the plots to ``out_dir``
 (``ssd6d.eval.report``). Returns the BOP AR (mean of the computed recalls) for sweeps.
@@ -12,16 +13,16 @@ import hydra
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.eval.report import evaluate_results
-
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="evaluate")
 def main(cfg: DictConfig) -> float:
     report = evaluate_results(
         to_absolute_path(cfg.dataset_root), to_absolute_path(cfg.results), to_absolute_path(cfg.out_dir),
-        split=cfg.split, models_subdir=cfg.models_subdir,
+        split=cfg.split, models_subdir=cfg.models_subdir, targets=cfg.targets,
+        detections=to_absolute_path(cfg.detections) if cfg.detections else None,
     )
     print(report["markdown"])
     print(f"report: {Path(to_absolute_path(cfg.out_dir)).resolve()}")

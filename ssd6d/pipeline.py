@@ -1,8 +1,8 @@
 """Checkpoint -> detections -> refined, verified poses -> evaluation: the glue the CLIs share.
 
 ``build_detector`` makes a ``Detector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
-object models unless a dataset is given); ``detect_image`` runs it on one image and, with a ``RefineConfig``
-of mode "rgb" | "rgbd" (``conf/refine/``), refines and verifies every hypothesis pool against the objects'
+object models unless a dataset is given; a ``DecoderConfig``, ``conf/infer/``); ``detect_image`` runs it on one
+image and, with a ``RefineConfig`` of mode "rgb" | "rgbd" (``conf/refine/``), refines and verifies every hypothesis pool against the objects'
 view templates (``refine_templates``); ``detect_frames`` does that
 for BOP frames (writing overlays), and ``test_checkpoint`` adds the BOP results CSV and the evaluation
 report of a whole split. Conventions as in ``ssd6d``: metres, OpenCV camera, xyxy boxes.
@@ -11,6 +11,8 @@ report of a whole split. Conventions as in ``ssd6d``: metres, OpenCV camera, xyx
 from __future__ import annotations
 
 import time
+import warnings
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,10 +20,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ssd6d.data.bop import load_frames, write_results_csv
+from ssd6d.data.bop import load_frames, write_detections_json, write_results_csv
 from ssd6d.eval.report import evaluate_results
-from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import Detector
+from ssd6d.geometry.views import ViewConfig
+from ssd6d.infer import DecoderConfig, Detector
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.io import write_png
@@ -35,38 +37,37 @@ from ssd6d.model.checkpoint import (
 from ssd6d.refine import RefineConfig, Templates, refine_and_select
 from ssd6d.training.distributed import resolve_device
 
+# Scaling K by other factors in x and y than this apart changes the pixels' aspect: worth a warning.
+ANISOTROPY_TOLERANCE = 0.01
 
-def build_detector(checkpoint, infer: dict, dataset_root=None, models_subdir: str = "models", device: str = "cpu"):
-    """The Detector of a checkpoint (a path or a shipped name, ``ssd6d.model.checkpoint.resolve_checkpoint``;
-    ``infer``: conf/detect.yaml's infer group). The object models come from ``dataset_root/models_subdir``
-    when given, else from the checkpoint itself, else (a checkpoint without objects) from its training
-    dataset (``models_for_checkpoint``). Returns (detector, meta, models); meta gains ``names``
-    ``{obj_id: name}``."""
+
+def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dataset_root=None,
+                   models_subdir: str = "models", device: str = "cpu"):
+    """The Detector of a checkpoint (a path or a shipped name, ``ssd6d.model.checkpoint.resolve_checkpoint``).
+    ``infer``: the decoding settings (a ``DecoderConfig`` or a ``conf/infer`` mapping); None = the ones the
+    checkpoint's test stage used (stored by training, ``checkpoint_inference``), else the defaults. The
+    object models come from ``dataset_root/models_subdir`` when given, else from the checkpoint itself, else
+    (a checkpoint without objects) from its training dataset (``models_for_checkpoint``). Returns
+    (detector, meta, models); meta gains ``names`` ``{obj_id: name}`` and ``inference`` (the stored
+    settings, ``{}`` when none)."""
     device = resolve_device(device)  # before reading: a missing GPU is named as such, not as a bad file
     path = resolve_checkpoint(checkpoint)
     payload = read_checkpoint(path, map_location=device)
     model = model_from_checkpoint(payload, device, str(path))
     models = models_for_checkpoint(payload, dataset_root, models_subdir, str(path))
-    meta = dict(payload["meta"], names=checkpoint_object_names(payload))
-    detector = Detector(
-        model,
-        meta["obj_ids"],
-        models,
-        view_sphere(meta["view_level"], meta["hemisphere"]),
-        inplane_angles(meta["inplane_min_deg"], meta["inplane_max_deg"], meta["inplane_step_deg"]),
-        image_size=meta["image_size"],
-        **infer,
-    )
+    stored = checkpoint_inference(payload)
+    meta = dict(payload["meta"], names=checkpoint_object_names(payload), inference=stored)
+    views = ViewConfig.from_meta(meta)
+    decoder = DecoderConfig.of(stored.get("decoder") if infer is None else infer)
+    detector = Detector(model, meta["obj_ids"], models, views.views(), views.inplanes(), decoder,
+                        image_size=meta["image_size"])
     return detector, meta, models
 
 
-def refine_config(refine: RefineConfig | dict | str | None) -> RefineConfig:
-    """A ``RefineConfig`` from itself, a ``conf/refine`` group (dict) or a mode name ("none", "rgb", "rgbd")."""
-    if isinstance(refine, RefineConfig):
-        return refine
-    if refine is None or isinstance(refine, str):
-        return RefineConfig(mode=refine or "none")
-    return RefineConfig.from_dict(dict(refine))
+def checkpoint_inference(payload: dict) -> dict:
+    """The decoding and refinement settings a checkpoint's test stage used, ``{"decoder": {...}, "refine":
+    {...}}`` (``ssd6d.train`` stores them in ``extra["inference"]``); ``{}`` for checkpoints without."""
+    return dict((payload.get("extra") or {}).get("inference") or {})
 
 
 def refine_templates(models: dict, refine: RefineConfig) -> Templates | None:
@@ -92,11 +93,12 @@ def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: Ref
 
 
 def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig = RefineConfig("none"),
-                  overlay_dir=None, renderer=None) -> tuple[list, object, float]:
+                  overlay_dir=None, renderer=None, boxes: list | None = None) -> tuple[list, object, float]:
     """Pose estimates (BOP ``PoseEstimate``, best pose per detection) of BOP ``frames``; ``refine`` as in
     ``detect_image`` (depth from each frame for "rgbd"). Overlays go to ``overlay_dir/<im_id>.png`` when
     given. Returns the estimates, the renderer of the overlays (created on first need, reusable) and the
-    seconds spent detecting and refining (image reading and overlays excluded)."""
+    seconds spent detecting and refining (image reading and overlays excluded). ``boxes``, when given, gets
+    each detection's network box appended (``ssd6d.data.bop.Detection2D``, in the estimates' order)."""
     templates = refine_templates(models, refine)
     estimates, seconds = [], 0.0
     for frame in tqdm(frames, desc="detect", unit="img"):
@@ -107,6 +109,8 @@ def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig
         elapsed = time.perf_counter() - start
         seconds += elapsed
         estimates += detections.to_pose_estimates(frame.scene_id, frame.im_id, elapsed)
+        if boxes is not None:
+            boxes += detections.to_detections_2d(frame.scene_id, frame.im_id, elapsed)
         if overlay_dir is not None:
             renderer = renderer_for(renderer, models, rgb.shape[1], rgb.shape[0])
             picture = draw_detections(rgb, detections, frame.K, models, renderer)
@@ -114,25 +118,49 @@ def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig
     return estimates, renderer, seconds
 
 
-def test_checkpoint(checkpoint, dataset_root, out_dir, infer: dict, split: str = "test",
+def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Mapping | None, split: str = "test",
                     refine: RefineConfig | dict | str | None = None, names: dict[int, str] | None = None,
                     overlays: bool = True) -> dict:
-    """Detect (and refine, ``refine_config(refine)``) every frame of ``dataset_root/split`` with ``checkpoint``;
-    writes ``out_dir/results.csv``, ``out_dir/overlays/`` and the evaluation report ``out_dir/eval/``
+    """Detect (decoding as ``infer`` says, see ``build_detector``; refining as ``RefineConfig.of(refine)``) every frame of ``dataset_root/split`` with ``checkpoint``;
+    writes ``out_dir/results.csv``, ``out_dir/detections.json`` (the network's 2D boxes), ``out_dir/overlays/``
+    and the evaluation report ``out_dir/eval/``
     (``ssd6d.eval.report``, whose dict it returns)."""
     out_dir = Path(out_dir)
     # the split's own models/ when it has them; else (e.g. a root with models_eval/ only) the checkpoint's
     models_root = dataset_root if (Path(dataset_root) / "models").is_dir() else None
     detector, _, models = build_detector(checkpoint, infer, models_root)
     frames = load_frames(dataset_root, split)
-    estimates, renderer, _ = detect_frames(detector, models, frames, refine_config(refine),
-                                           out_dir / "overlays" if overlays else None)
+    boxes = []
+    estimates, renderer, _ = detect_frames(detector, models, frames, RefineConfig.of(refine),
+                                           out_dir / "overlays" if overlays else None, boxes=boxes)
     write_results_csv(out_dir / "results.csv", estimates)
+    write_detections_json(out_dir / "detections.json", boxes)
     try:
-        return evaluate_results(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names)
+        return evaluate_results(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names,
+                                detections=out_dir / "detections.json")
     finally:
         if renderer is not None:
             renderer.close()
+
+
+def intrinsics_for(
+    image_size: tuple[int, int], K: np.ndarray, size: tuple[int, int], source: str, scale: bool
+) -> np.ndarray:
+    """K for an image of ``image_size`` (W, H): ``K`` of ``size`` scaled to it (``scale``) or checked to match."""
+    (width, height), (k_width, k_height) = image_size, size
+    if (width, height) == (k_width, k_height):
+        return K
+    if not scale:
+        raise ValueError(
+            f"intrinsics {source} are for {k_width} x {k_height} images, but the image is {width} x {height}"
+        )
+    sx, sy = width / k_width, height / k_height
+    if abs(sx / sy - 1.0) > ANISOTROPY_TOLERANCE:
+        warnings.warn(
+            f"intrinsics {source} are for {k_width} x {k_height} images; scaled to {width} x {height} by "
+            f"{sx:.3g} in x and {sy:.3g} in y, which only holds if the images were resized that way "
+            "(else give intrinsics=<camera.json> of this camera)", stacklevel=2)
+    return K * np.array([[sx], [sy], [1.0]])
 
 
 def renderer_for(renderer, models, width: int, height: int):

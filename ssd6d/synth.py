@@ -8,11 +8,10 @@ import hydra
 from hydra.utils import instantiate, to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_models
 from ssd6d.data.synth import SceneGenerator, write_synthetic_dataset
-
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="synth")

@@ -21,6 +21,7 @@ Returns the best validation ``train.monitor`` value, for sweeps.
 from __future__ import annotations
 
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import hydra
@@ -30,8 +31,11 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
+from ssd6d.configs import CONF_DIR
+from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import object_entries
 from ssd6d.pipeline import test_checkpoint
+from ssd6d.refine import RefineConfig
 from ssd6d.training.batches import CollateWithTargets, validation_loader
 from ssd6d.training.checkpoints import resume_checkpoint_path
 from ssd6d.training.distributed import (
@@ -42,8 +46,6 @@ from ssd6d.training.distributed import (
     wrap_model,
 )
 from ssd6d.training.loop import Trainer, TrainSettings
-
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 # Ranks > 0 of a torchrun launch write nothing: no Hydra output folder of their own (their clock could
 # name a different run directory than rank 0's).
@@ -78,8 +80,19 @@ def data_settings(data_cfg: DictConfig) -> dict:
     return settings
 
 
+def inference_settings(cfg: DictConfig) -> dict:
+    """The decoding (infer group) and refinement (refine group) settings of the test stage, as checkpoints
+    keep them in ``extra["inference"]``: ``ssd6d.load_detector`` starts from them."""
+    return {"decoder": asdict(DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True))),
+            "refine": asdict(RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True)))}
+
+
 def train(cfg: DictConfig, run_dir: Path) -> float:
     """Build everything from ``cfg``, train, return the best validation score. Rank 0 writes to ``run_dir``."""
+    if OmegaConf.is_missing(cfg.data, "root"):  # ??? (conf/exp/linemod.yaml); ${ssd6d_required:...} says more
+        raise ValueError("data.root is not set: give the folder of the BOP dataset whose models are rendered, "
+                         "data.root=/path/to/bop/<dataset> (with models/models_info.json and the models' .ply)")
+    inference = inference_settings(cfg)  # checks the infer and refine groups before training
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     context = setup_distributed(cfg.device)
@@ -110,7 +123,7 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         trainer = Trainer(model, instantiate(cfg.loss), optimizer, scheduler, instantiate(cfg.augment, _convert_="all"),
                           train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings,
                           objects=object_entries(data.models, data.meta["obj_ids"]),
-                          data_config=data_settings(cfg.data))
+                          data_config=data_settings(cfg.data), inference=inference)
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))
         torch.manual_seed(cfg.seed + 7919 * context.rank + trainer.step)  # augmentation differs per rank and step
@@ -122,8 +135,7 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         teardown_distributed()
     if cfg.test is not None and context.is_main:
         report = test_checkpoint(run_dir / "checkpoints" / "best.pt", cfg.test.root, run_dir / "test",
-                                 OmegaConf.to_container(cfg.test.infer, resolve=True), cfg.test.split,
-                                 OmegaConf.to_container(cfg.refine, resolve=True))
+                                 inference["decoder"], cfg.test.split, inference["refine"])
         print(report["markdown"])
     return score
 

@@ -7,7 +7,7 @@ TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val
         "train.checkpoint_every=2", "train.progress=false", "data.val_images=2", "data.compose.crop_size=48",
         "data.compose.bank_view_level=0", "data.compose.workers=0",
         "data.compose.num_lights=1", "data.compose.cache_dir=null", "demo.test_images=2",
-        "demo.infer.score_threshold=0.0", "demo.infer.top_k=2", "demo.real_frames.refine=none"]
+        "infer.score_threshold=0.0", "infer.top_k=2", "demo.real_frames.refine=none"]
 
 
 def test_the_demo_defaults_fit_its_time_budget():

@@ -10,8 +10,9 @@ import torch
 import trimesh
 from hydra import compose, initialize_config_dir
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_models
-from ssd6d.detect import CONF_DIR, detect
+from ssd6d.detect import detect
 from ssd6d.model.checkpoint import build_ssd6d, save_checkpoint
 
 OBJ_IDS = [2, 4]

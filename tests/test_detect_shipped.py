@@ -11,8 +11,9 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchvision.ops import box_iou
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import load_models, read_results_csv
-from ssd6d.detect import CONF_DIR, detect, intrinsics_for
+from ssd6d.detect import detect, intrinsics_for
 from ssd6d.model import checkpoint as ckpt
 from ssd6d.model.checkpoint import build_ssd6d, export_checkpoint, read_checkpoint, save_checkpoint
 from ssd6d.pipeline import build_detector, detect_image

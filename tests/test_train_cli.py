@@ -4,6 +4,7 @@ multirun and a 2-process torchrun run go through end to end (subprocesses, tiny 
 import os
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -14,9 +15,12 @@ from omegaconf import OmegaConf
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from training.toy_bop import TINY_OVERRIDES, write_toy_bop_root
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import read_results_csv
+from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint
-from ssd6d.train import CONF_DIR, architecture_config, train
+from ssd6d.pipeline import build_detector
+from ssd6d.train import architecture_config, train
 
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "exp").glob("*.yaml"))
 
@@ -98,8 +102,16 @@ def test_resume_from_a_run_directory_continues_its_step_count(tmp_path, toy_root
     overrides = [f"data.root={toy_root}", *TINY_OVERRIDES]
     first, second = tmp_path / "first", tmp_path / "second"
     first.mkdir(), second.mkdir()
-    train(compose_train([*overrides, "train.steps=2"]), first)
-    assert read_checkpoint(first / "checkpoints" / "last.pt")["step"] == 2
+    train(compose_train([*overrides, "train.steps=2", "infer.score_threshold=0.2", "refine=none"]), first)
+    payload = read_checkpoint(first / "checkpoints" / "last.pt")
+    assert payload["step"] == 2
+    # the test stage's decoding and refinement ship with the checkpoint, and a detector starts from them
+    stored = payload["extra"]["inference"]
+    assert stored["decoder"] == asdict(DecoderConfig(score_threshold=0.2)) and stored["refine"]["mode"] == "none"
+    detector, meta, _ = build_detector(first / "checkpoints" / "last.pt")
+    assert detector.decoder.config == DecoderConfig(score_threshold=0.2) and meta["inference"] == stored
+    explicit, _, _ = build_detector(first / "checkpoints" / "last.pt", {"top_k": 7})
+    assert explicit.decoder.config == DecoderConfig(top_k=7)
     train(compose_train([*overrides, "train.steps=4", f"resume={first}"]), second)
     resumed = read_checkpoint(second / "checkpoints" / "last.pt")
     assert resumed["step"] == 4 and resumed["optimizer"]["state"][0]["step"] == 4
@@ -143,9 +155,10 @@ def test_training_with_a_test_split_detects_and_evaluates_it(tmp_path, toy_root)
     config = SceneConfig(width=64, height=48, max_objects=2, distance_range=(0.3, 0.5), min_visib_pixels=10)
     root = write_synthetic_dataset(tmp_path / "data", SceneGenerator(load_models(toy_root), config), 2, seed=5,
                                    split="test", progress=False)
-    test = f"test={{root: {root}, split: test, infer: {{score_threshold: 0.0, top_k: 2}}}}"
+    test = f"test={{root: {root}, split: test}}"
     (tmp_path / "run").mkdir()
-    train(compose_train([f"data.root={toy_root}", *TINY_OVERRIDES, test, "refine=none"]), tmp_path / "run")
+    decoding = ["infer.score_threshold=0.0", "infer.top_k=2"]
+    train(compose_train([f"data.root={toy_root}", *TINY_OVERRIDES, test, *decoding, "refine=none"]), tmp_path / "run")
     assert len(read_results_csv(tmp_path / "run" / "test" / "results.csv")) == 4  # 2 per image at threshold 0
     assert (tmp_path / "run" / "test" / "eval" / "metrics.md").is_file()
     assert len(list((tmp_path / "run" / "test" / "overlays").glob("*.png"))) == 2

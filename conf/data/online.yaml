@@ -11,11 +11,7 @@ workers: 0               # render processes for pre-generation
 background_dir: null     # a folder of photos (MS COCO in the paper); null = scikit-image's photographs
 width: 640               # render size (LM-O's Kinect, its intrinsics scaled), then resized to image_size
 height: 480
-view_level: 3            # icosphere level of the view sphere: 337 views on the hemisphere
-hemisphere: true
-inplane_min_deg: -45.0   # in-plane bins -45..45 every 5 degrees: 19
-inplane_max_deg: 45.0
-inplane_step_deg: 5.0
+views: ${views}          # the (view, in-plane) classes: the views group (conf/views/)
 scene:                   # further ssd6d.data.synth.SceneConfig fields
   min_objects: 1
   max_objects: 4

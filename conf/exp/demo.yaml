@@ -8,16 +8,18 @@ defaults:
   - override /model: lite0
   - override /optim: adam_cosine
 
+views:
+  level: 1
+  inplane_min_deg: -30.0
+  inplane_max_deg: 30.0
+  inplane_step_deg: 15.0
+
 data:
   root: ${ssd6d_demo_root:}
   obj_ids: [1, 9, 11]    # ape, duck, glue (symmetric): in LM-O and in the shipped demo models
   val_images: 48         # full 3D renders (training batches are composed from the view bank)
   width: 160
   height: 120
-  view_level: 1
-  inplane_min_deg: -30.0
-  inplane_max_deg: 30.0
-  inplane_step_deg: 15.0
   scene:
     max_objects: 4       # more instances per picture: more positives per step for the same compute
     distance_range: [0.3, 0.6]
@@ -57,23 +59,15 @@ train:
   checkpoint_every: 250
   max_minutes: 12
 
+infer:                   # both tests' decoding (conf/infer/)
+  score_threshold: 0.3
+  top_k: 20
+
 demo:                    # python -m ssd6d.demo (make demo): train, then test on held-out synthetic scenes
   run_dir: null          # null = runs/demo/<time>
-  test_images: 24        # detected, refined and verified as the refine group says (rgb)
-  infer:                 # as conf/detect.yaml's infer group
-    score_threshold: 0.3
-    nms_iou: 0.45
-    top_k: 20
-    top_views: 3
-    top_inplanes: 3
-    box_fit_iterations: 3
-    off_axis: true       # the labels are ray-relative
-    cache_dir: null
+  test_images: 24        # detected (the infer group), refined and verified as the refine group says (rgb)
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
     refine: none         # the refine group's mode for these frames. rgb: ~2 s a frame (+ ~80 s once to build
                          # the 8 objects' templates), and on the 20 real frames it scores the same as none
-    infer:
-      score_threshold: 0.3
-      top_k: 20
-      off_axis: true
+                         # (decoded as the infer group says, like the synthetic test scenes)

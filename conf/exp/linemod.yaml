@@ -8,11 +8,6 @@ defaults:
 data:
   root: ???
   num_images: 20000
-  view_level: 3
-  hemisphere: true
-  inplane_min_deg: -45.0
-  inplane_max_deg: 45.0
-  inplane_step_deg: 5.0
   compose:               # training batches composed from the view bank (conf/data/composed.yaml)
     crop_size: 192       # objects reach ~200 px at 299: crops that need no upsampling (8 LM-O objects: 1.2 GB)
 

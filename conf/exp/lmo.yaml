@@ -16,8 +16,8 @@ data:
 test:
   root: ${data.root}
   split: test
-  infer:                 # as conf/detect.yaml's infer group
-    score_threshold: 0.3
-    top_k: 20
-    off_axis: true       # the labels are ray-relative
+
+infer:                   # the test stage's decoding (conf/infer/), stored in the checkpoint
+  score_threshold: 0.3
+  top_k: 20
 

@@ -10,16 +10,16 @@ defaults:
   - override /model: lite0
   - override /optim: adam_cosine
 
+views:
+  level: 1                # 25 views on the hemisphere; the refinement does the rest
+  inplane_step_deg: 15.0  # -45..45: 7 bins
+
 data:
   root: ???
   obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]   # ape, can, cat, driller, duck, eggbox, glue, holepuncher
   val_images: 64
   width: 640              # LM-O's Kinect (the dataset's camera.json K), resized to 256 x 256
   height: 480
-  view_level: 1           # 25 views on the hemisphere; the refinement does the rest
-  inplane_min_deg: -45.0
-  inplane_max_deg: 45.0
-  inplane_step_deg: 15.0  # 7 bins
   scene:
     min_objects: 2
     max_objects: 6        # LM-O scenes are cluttered
@@ -56,7 +56,7 @@ train:
 test:
   root: ${data.root}
   split: test
-  infer:
-    score_threshold: 0.3
-    top_k: 20
-    off_axis: true
+
+infer:                 # the test stage's decoding (conf/infer/), stored in the checkpoint
+  score_threshold: 0.3
+  top_k: 20

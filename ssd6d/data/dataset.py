@@ -30,9 +30,9 @@ from torch.utils.data import Dataset
 
 from ssd6d.data.bop import GtInstance, ObjectModel, load_frames
 from ssd6d.data.synth import SceneGenerator
-from ssd6d.geometry.rotation import ray_relative_rotation
+from ssd6d.geometry.rotation import nearest_rotation, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetric_view_mask, symmetry_rotations
-from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.geometry.views import ViewConfig
 
 
 class PoseLabeler:
@@ -41,17 +41,14 @@ class PoseLabeler:
     def __init__(
         self,
         models: dict[int, ObjectModel],
-        view_level: int = 3,
-        hemisphere: bool = True,
-        inplane_min_deg: float = -45.0,
-        inplane_max_deg: float = 45.0,
-        inplane_step_deg: float = 5.0,
+        views: ViewConfig = ViewConfig(),
     ):
         if not models:
             raise ValueError("PoseLabeler needs at least one object model")
         self.obj_ids = sorted(models)
-        self.views = view_sphere(view_level, hemisphere).double()
-        self.inplanes = inplane_angles(inplane_min_deg, inplane_max_deg, inplane_step_deg).double()
+        self.view_config = views
+        self.views = views.views().double()
+        self.inplanes = views.inplanes().double()
         self.sym_rotations = {obj_id: object_symmetry_rotations(m) for obj_id, m in models.items()}
 
     @property
@@ -94,7 +91,7 @@ class PoseLabeler:
                 f"PoseLabeler needs objects in front of the camera (t_z > 0 metres), got t[{int(behind[0])}] = "
                 f"{t[behind[0]].tolist()}"
             )
-        R = ray_relative_rotation(_orthonormalise(R), t) if len(R) else R
+        R = ray_relative_rotation(nearest_rotation(R), t) if len(R) else R
         views = torch.zeros(len(R), dtype=torch.long)
         inplanes = torch.zeros(len(R), dtype=torch.long)
         obj_ids = np.asarray(obj_ids, dtype=np.int64).reshape(-1)
@@ -111,14 +108,6 @@ def object_symmetry_rotations(model: ObjectModel) -> torch.Tensor:
         model.symmetries_discrete.reshape(-1, 16).tolist(),
         [{"axis": s["axis"].tolist(), "offset": s["offset"].tolist()} for s in model.symmetries_continuous],
     )
-
-
-def _orthonormalise(R: torch.Tensor) -> torch.Tensor:
-    """Nearest rotations (SVD) of nearly orthonormal matrices: BOP's GT rotations are off by ~1e-3."""
-    U, _, Vh = torch.linalg.svd(R)
-    fix = torch.ones_like(R[:, 0])
-    fix[:, 2] = torch.det(U @ Vh).sign()
-    return U @ torch.diag_embed(fix) @ Vh
 
 
 def _resize_sample(image: torch.Tensor, K: np.ndarray, image_size: int | None):

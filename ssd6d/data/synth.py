@@ -5,7 +5,7 @@ Each scene holds 1..N objects of a dataset, sampled as the picture shows them: t
 uniform on the configured view sphere (upper hemisphere by default) and its in-plane angle uniform within
 the binned range; the centre lies anywhere in the image, the distance uniform in a range; the pose is
 ``R = R_ray(t) @ R_rel``. So every instance's ray-relative (view, in-plane) label, the one
-``ssd6d.data.dataset.PoseLabeler`` gives, is in range at ``view_level``. Scenes are rendered with random
+``ssd6d.data.dataset.PoseLabeler`` gives, is in range at ``config.views.level``. Scenes are rendered with random
 light over a random background crop. Every kept instance carries its full and visible boxes (xyxy pixels)
 and its visible fraction; instances below ``min_visib_fract`` are dropped and the scene is rendered again
 without them, so no unlabelled object is left in the image.
@@ -29,8 +29,9 @@ import trimesh
 
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
+from ssd6d.geometry.camera import backproject_points, project_points, transform_points
 from ssd6d.geometry.rotation import nearest_view_inplane, ray_rotation, rotation_from_view_inplane
-from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.io import write_atomic
 
 # LM-O's Kinect: the default camera, its focal length scaled with the image width.
@@ -61,11 +62,7 @@ class SceneConfig:
     min_objects: int = 1
     max_objects: int = 4
     distance_range: tuple[float, float] = (0.35, 1.5)
-    hemisphere: bool = True
-    view_level: int = 3  # labels are guaranteed in the in-plane range at this view-sphere level
-    inplane_min_deg: float = -45.0
-    inplane_max_deg: float = 45.0
-    inplane_step_deg: float = 5.0
+    views: ViewConfig = ViewConfig()  # poses are sampled so that every label is in its in-plane range
     min_visib_fract: float = 0.3
     min_visib_pixels: int = 50
     # The object's centre is sampled within this margin (fraction of the image) around the image,
@@ -74,6 +71,7 @@ class SceneConfig:
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
+        object.__setattr__(self, "views", ViewConfig.of(self.views))  # a conf/views mapping is accepted
 
 
 @dataclass(frozen=True)
@@ -100,17 +98,16 @@ def sample_ray_relative_rotations(rng: np.random.Generator, n: int, config: Scen
     the binned range.
 
     The in-plane angle is drawn relative to the sampled view; relative to its nearest discrete view (at
-    ``config.view_level``) it moves, far near the poles where "up" turns fast, and may leave the binned
+    ``config.views.level``) it moves, far near the poles where "up" turns fast, and may leave the binned
     range (about 1 % of the poses at level 3, 7 % at level 1). Such rotations are drawn again, so every
     pose has an in-range label at that level.
     """
-    views = view_sphere(config.view_level, config.hemisphere).double()
-    bins = inplane_angles(config.inplane_min_deg, config.inplane_max_deg, config.inplane_step_deg).double()
+    views, bins = config.views.views().double(), config.views.inplanes().double()
     R = np.empty((n, 3, 3))
     todo = np.arange(n)
     while len(todo):
-        directions = sample_view_directions(rng, len(todo), config.hemisphere)
-        inplane = np.radians(rng.uniform(config.inplane_min_deg, config.inplane_max_deg, size=len(todo)))
+        directions = sample_view_directions(rng, len(todo), config.views.hemisphere)
+        inplane = np.radians(rng.uniform(*config.views.inplane_range_deg, size=len(todo)))
         R[todo] = rotation_from_view_inplane(torch.from_numpy(directions), torch.from_numpy(inplane)).numpy()
         todo = todo[~nearest_view_inplane(torch.from_numpy(R[todo]), views, bins).in_range.numpy()]
     return R
@@ -125,8 +122,8 @@ def sample_poses(rng: np.random.Generator, n: int, config: SceneConfig, K: np.nd
     u = rng.uniform(-m, 1 + m, size=n) * config.width
     v = rng.uniform(-m, 1 + m, size=n) * config.height
     z = rng.uniform(*config.distance_range, size=n)
-    rays = np.linalg.solve(K, np.stack([u, v, np.ones(n)]))  # (3, n), z component = 1
-    t = (rays * z).T
+    uv = torch.from_numpy(np.stack([u, v], axis=1))[None]
+    t = backproject_points(uv, torch.from_numpy(z)[None], torch.from_numpy(np.asarray(K, np.float64)))[0].numpy()
     return ray_rotation(torch.from_numpy(t)).numpy() @ R_rel, t
 
 
@@ -240,14 +237,11 @@ class SceneGenerator:
         n = len(obj_ids)
         full = masks_full.reshape(n, -1).sum(1)
         unoccluded = np.divide(masks_visib.reshape(n, -1).sum(1), full, out=np.zeros(n), where=full > 0)
-        inside = np.empty(n)
-        for i, obj_id in enumerate(obj_ids):  # a few instances per scene
-            X = self._surface_points(obj_id) @ R[i].T + t[i]
-            uv = X[:, :2] / np.maximum(X[:, 2:], 1e-6) * self.K[[0, 1], [0, 1]] + self.K[:2, 2]
-            inside[i] = np.mean(
-                (X[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < self.config.width)
-                & (uv[:, 1] >= 0) & (uv[:, 1] < self.config.height)
-            )
+        surface = torch.from_numpy(np.stack([self._surface_points(obj_id) for obj_id in obj_ids]))
+        X = transform_points(torch.as_tensor(R, dtype=torch.float64), torch.as_tensor(t, dtype=torch.float64), surface)
+        uv = project_points(X, torch.from_numpy(self.K)).numpy()
+        inside = ((X[..., 2].numpy() > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < self.config.width)
+                  & (uv[..., 1] >= 0) & (uv[..., 1] < self.config.height)).mean(1)
         return unoccluded * inside
 
     def _surface_points(self, obj_id: int, count: int = 500) -> np.ndarray:

@@ -10,10 +10,24 @@ scripts/eval_calc_errors.py, eval_calc_scores.py, eval_bop19_pose.py); the numbe
 - Correct when error < threshold: VSD 0.05..0.5; MSSD 0.05..0.5 x diameter; MSPD 5..50 px x (width / 640).
 - Per target (scene, image, object) only the ``inst_count`` best-scored estimates are kept (n_top = -1).
   Estimates are matched greedily in descending score to the still-free *valid* GT instance of the same object
-  with the lowest error below the threshold (separately for each threshold). Valid GT: its object is a target
-  of the image and visib_fract >= 0.1 (``visib_gt_min``); a negative ``visib_gt_min`` selects, as the current
-  toolkit does, the ``inst_count`` most visible instances instead. Invalid GT can be matched by nobody and is
-  not counted. Extra and duplicate estimates are not penalised (recall only).
+  with the lowest error below the threshold (separately for each threshold). Invalid GT can be matched by
+  nobody and is not counted. Extra and duplicate estimates are not penalised (recall only).
+- Valid GT ("targets" of the recall), for a target (scene, image, object) with ``inst_count`` n. GT of an
+  object without a target in its image is never valid. Two rules (``visib_gt_min``):
+
+  * toolkit rule, ``visib_gt_min < 0`` (the default, as the current toolkit's eval_bop19_pose.py and
+    eval_calc_scores.py, ``visib_gt_min = -1``): the GT instances of that object in that image are ranked by
+    visib_fract, descending (a stable sort: ties keep the scene_gt.json order), and the first n are valid,
+    the others not, *whatever their visib_fract*: an instance below 0.1 is valid when it is among the first
+    n, a well visible one beyond the first n is not. With fewer than n instances all are valid (the recall
+    counts the instances, not n).
+  * visib_fract rule, ``visib_gt_min >= 0`` (0.1: the toolkit's earlier default, ``VISIB_GT_MIN``): every GT
+    instance of the object with visib_fract >= visib_gt_min is valid; inst_count then only bounds how many
+    estimates are kept.
+
+  BOP's own targets files count the instances with visib_fract >= 0.1 (the toolkit's ``get_im_targets``), so
+  on them the two rules agree; they differ for a targets file that lists fewer (or more) instances than
+  are 10 % visible, or visib_fract values computed anew.
 - Recall = matched valid GT / valid GT; AR_X = mean recall over X's thresholds (x taus for VSD);
   AR = mean(AR_VSD, AR_MSSD, AR_MSPD).
 
@@ -45,7 +59,8 @@ MSSD_THRESHOLDS = np.arange(0.05, 0.51, 0.05)  # x diameter
 MSPD_THRESHOLDS = np.arange(5, 51, 5).astype(np.float64)  # px at an image width of 640
 VSD_DELTA = 0.015  # m
 MAX_SYM_DISC_STEP = 0.01
-VISIB_GT_MIN = 0.1
+VISIB_GT_MIN = 0.1  # the visib_fract rule's threshold (also how BOP's targets files were made)
+TOOLKIT_RULE = -1.0  # visib_gt_min of the toolkit rule: the inst_count most visible instances are valid
 _MAX_BLOCK_ENTRIES = 16_000_000  # float64 entries per (poses x symmetries x points x 3) block
 
 
@@ -446,7 +461,7 @@ def evaluate_bop(
     targets: Sequence,
     renderer=None,
     *,
-    visib_gt_min: float = VISIB_GT_MIN,
+    visib_gt_min: float = TOOLKIT_RULE,
     n_top: int = -1,
     image_width: int | None = None,
     depth_reader: Callable[[object], np.ndarray] | None = None,
@@ -463,10 +478,11 @@ def evaluate_bop(
     each target frame's depth: ``depth_reader(frame) -> (H, W) m`` (default ``frame.read_depth()``, used
     when every target frame has an existing ``depth_path``). image_width: for the MSPD normalisation; default read from each frame's RGB header.
     For toolkit-identical numbers pass meshes from models_eval/ (their vertices are the evaluated points).
+    visib_gt_min: which GT is valid (module docstring): < 0 the toolkit rule (default), >= 0 the visib_fract rule.
 
     Returns a dict: AR, AR_VSD (None if not computed), AR_MSSD, AR_MSPD; vsd_computed; recalls
     (mssd (10,), mspd (10,), vsd (10, 10) tau x threshold or None); per_object {obj_id: {AR_*, targets}};
-    targets_count; estimates_evaluated; errors (per kept estimate: scene/im/obj ids, score and its lowest
+    targets_count (valid GT); visib_gt_min; estimates_evaluated; errors (per kept estimate: scene/im/obj ids, score and its lowest
     normalised error over valid GT, NaN without GT); notes (list of str).
     """
     frame_of = {(int(_get(f, "scene_id")), int(_get(f, "im_id"))): f for f in frames}
@@ -531,6 +547,7 @@ def evaluate_bop(
         "recalls": recalls,
         "per_object": dict(sorted(per_obj_ar.items())),
         "targets_count": int(sum(r.gt_valid.sum() for r in results)),
+        "visib_gt_min": float(visib_gt_min),
         "estimates_evaluated": int(sum(len(r.scores) for r in results)),
         "errors": _per_estimate_errors(results),
         "notes": notes,

@@ -20,6 +20,9 @@ import numpy as np
 import torch
 import torchvision.ops
 
+from ssd6d.geometry.camera import transform_points
+from ssd6d.geometry.rotation import geodesic_angle
+
 
 def as_float64(x, name: str) -> torch.Tensor:
     """``x`` as a float64 CPU tensor; ValueError naming ``name`` when it holds NaN/inf."""
@@ -62,11 +65,6 @@ def broadcast_pose_pair(R_est, t_est, R_gt, t_gt) -> tuple[torch.Tensor, ...]:
     return expand(R_est), expand(t_est), expand(R_gt), expand(t_gt)
 
 
-def transform_points(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """``R @ p + t`` for each pose. R: (N, 3, 3), t: (N, 3), points: (P, 3) -> (N, P, 3)."""
-    return (R @ points.T + t[:, :, None]).transpose(1, 2)
-
-
 def add(R_est, t_est, R_gt, t_gt, points) -> torch.Tensor:
     """ADD: mean distance between the model points in the estimated and in the GT pose. Returns (N,) metres."""
     R_est, t_est, R_gt, t_gt = broadcast_pose_pair(R_est, t_est, R_gt, t_gt)
@@ -90,20 +88,17 @@ def adds(R_est, t_est, R_gt, t_gt, points) -> torch.Tensor:
     points = model_points(points)
     R_rel = R_est.transpose(1, 2) @ R_gt
     t_rel = (R_est.transpose(1, 2) @ (t_gt - t_est)[..., None])[..., 0]
-    queries = transform_points(R_rel, t_rel, points)  # (N, P, 3)
+    queries = transform_points(R_rel, t_rel, points)  # (N, P, 3), ssd6d.geometry.camera
     dists, _ = cKDTree(points.numpy()).query(queries.reshape(-1, 3).numpy(), k=1, workers=-1)
     return torch.from_numpy(dists).reshape(queries.shape[:2]).mean(dim=1)
 
 
 def rotation_error_deg(R_est, R_gt) -> torch.Tensor:
-    """Geodesic angle of ``R_est @ R_gt^T`` in degrees, (N,). Uses atan2 (accurate near 0 and 180 deg)."""
+    """Geodesic angle of ``R_est @ R_gt^T`` in degrees, (N,) (``ssd6d.geometry.rotation.geodesic_angle``:
+    atan2, accurate near 0 and 180 deg)."""
     R_est, R_gt = as_float64(R_est, "R_est").reshape(-1, 3, 3), as_float64(R_gt, "R_gt").reshape(-1, 3, 3)
     R_est, _, R_gt, _ = broadcast_pose_pair(R_est, torch.zeros(len(R_est), 3), R_gt, torch.zeros(len(R_gt), 3))
-    R_diff = R_est @ R_gt.transpose(1, 2)
-    cos = (R_diff.diagonal(dim1=1, dim2=2).sum(-1) - 1.0) / 2.0
-    skew = R_diff - R_diff.transpose(1, 2)
-    sin = torch.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], dim=-1).norm(dim=-1) / 2.0
-    return torch.rad2deg(torch.atan2(sin, cos))
+    return torch.rad2deg(geodesic_angle(R_est, R_gt))
 
 
 def translation_error(t_est, t_gt) -> torch.Tensor:

@@ -1,17 +1,34 @@
 """The evaluation report of a BOP results CSV on a BOP dataset: the paper's metrics, BOP'19's, tables, plots.
 
-``evaluate_results(dataset_root, results_csv, out_dir)`` writes to ``out_dir``:
+``evaluate_results(dataset_root, results_csv, out_dir, detections=None, targets="toolkit")`` writes to ``out_dir``:
 
-- ``metrics.md`` (per-object tables like the paper's: F1; pose IoU, VSS, ADD, ADD-S; and BOP's AR_VSD,
+- ``metrics.md`` (per-object tables like the paper's: F1, AP; pose IoU, VSS, ADD, ADD-S; and BOP's AR_VSD,
   AR_MSSD, AR_MSPD, AR), ``paper_metrics.csv``, ``bop_metrics.csv``, ``metrics.json``;
 - ``plots/``: F1 against the detection threshold, precision-recall, ADD(-S) recall against the threshold
   (fraction of the diameter), histograms of rotation and translation errors.
 
-Paper metrics: an estimate's 2D box is the box of its rendered mask, matched greedily by score to the rendered
-ground-truth boxes of the same object in its image (IoU > 0.5, ``ssd6d.eval.detection``); poses that project
-entirely outside the image (no box) take no part. F1 is the best F1 over the score thresholds. Pose IoU (> 0.5), VSS, ADD and ADD-S (< 10 % of the diameter) are fractions/means
-over the detected ground-truth instances (those with a matched estimate). BOP metrics: ``evaluate_bop``
-(VSD needs depth; without it VSD is "not computed", never 0).
+Paper metrics, as in SSD-6D: detection F1 (the best over the score thresholds) and AP use the network's 2D
+boxes, pose IoU the boxes of the rendered poses.
+
+- With a detections file (BOP's 2D detection results, ``ssd6d.data.bop.read_detections_json``, as
+  ``python -m ssd6d.detect`` writes it next to results.csv): its boxes, clipped to the image, are matched
+  greedily by score to the boxes of the rendered ground truth of the same object in the image (IoU > 0.5,
+  ``ssd6d.eval.detection``). Each box goes with one estimate of the results CSV: within an (image, object)
+  the k-th best-scored box with the k-th best-scored estimate (ties in file order), so both files must hold
+  as many entries per (image, object); ssd6d writes one box per estimate, with its score. The pose metrics
+  of a found ground-truth instance are those of its box's estimate: pose IoU (> 0.5) = IoU of the boxes of
+  the estimate's and the ground truth's rendered masks, VSS = IoU of those masks (0 when the estimate
+  renders outside the image), ADD and ADD-S (< 10 % of the diameter).
+- Without one, the boxes of the estimates' rendered masks stand in for the network's (estimates that render
+  entirely outside the image take no part), and the report says so. Pose IoU is then not computed ("n/a"):
+  a match already means an IoU > 0.5 of the same two boxes, so it would read 100 % whatever the poses.
+
+Pose IoU, VSS, ADD and ADD-S are fractions/means over the found ground-truth instances. The ground truth of the
+paper metrics is every annotated instance (of a model) in the targets' images whose rendering falls in the
+image. BOP metrics: ``evaluate_bop`` on the targets (test_targets_bop19.json, else every (image, object) with an
+instance >= 10 % visible, the way BOP made its targets files), valid ground truth by the toolkit rule
+(``targets="toolkit"``, the inst_count most visible instances) or by ``visib_fract >= 0.1``
+(``targets="visib_fract"``), see ``ssd6d.eval.bop``; VSD needs depth (without it "not computed", never 0).
 Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera, xyxy boxes.
 """
 
@@ -25,9 +42,16 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ssd6d.data.bop import MM_PER_M, load_frames, load_models, load_targets, read_results_csv
-from ssd6d.eval.bop import evaluate_bop
-from ssd6d.eval.detection import f1_sweep, match_detections_to_gt, precision_recall_curve
+from ssd6d.data.bop import (
+    MM_PER_M,
+    load_frames,
+    load_models,
+    load_targets,
+    read_detections_json,
+    read_results_csv,
+)
+from ssd6d.eval.bop import TOOLKIT_RULE, VISIB_GT_MIN, evaluate_bop
+from ssd6d.eval.detection import average_precision, f1_sweep, match_detections_to_gt, precision_recall_curve
 from ssd6d.eval.plots import (
     plot_add_recall,
     plot_error_histogram,
@@ -104,35 +128,99 @@ def _full_masks(renderer, items, K) -> torch.Tensor:
     return torch.from_numpy(out.masks_full)
 
 
-def paper_records(estimates, frames, models, renderer) -> dict[int, dict[str, np.ndarray]]:
-    """Per object: ``scores``, ``is_tp`` (per estimate), ``num_gt``; per detected GT instance ``iou``, ``vss``,
-    ``add``, ``adds`` (fractions of the diameter), ``rot_deg``, ``trans_m`` of its matched estimate."""
+TARGET_RULES = {"toolkit": TOOLKIT_RULE, "visib_fract": VISIB_GT_MIN}  # targets= -> evaluate_bop's visib_gt_min
+
+
+def check_detections_in_dataset(detections, frames, models, detections_json) -> None:
+    """ValueError naming the first detection whose image or object the dataset does not have."""
+    images = {(f.scene_id, f.im_id) for f in frames}
+    for i, d in enumerate(detections):
+        if (d.scene_id, d.im_id) not in images:
+            raise ValueError(f"{detections_json}: detection {i}: image (scene {d.scene_id}, im {d.im_id}) "
+                             "is not in the dataset")
+        if d.obj_id not in models:
+            raise ValueError(f"{detections_json}: detection {i}: object {d.obj_id} is not a model of the "
+                             f"dataset {sorted(models)}")
+
+
+def _by_score(items) -> dict[tuple[int, int, int], list[int]]:
+    """Indices of ``items`` per (scene_id, im_id, obj_id), by descending score (ties in their order)."""
+    groups = defaultdict(list)
+    for i in sorted(range(len(items)), key=lambda i: -items[i].score):  # sorted is stable
+        groups[(items[i].scene_id, items[i].im_id, items[i].obj_id)].append(i)
+    return groups
+
+
+def link_detections(detections, estimates, detections_json="detections", results_csv="results") -> list[int]:
+    """Index into ``estimates`` of each detection's estimate: within an (image, object), the k-th best-scored
+    detection goes with the k-th best-scored estimate. ValueError naming both files and the first (image,
+    object) where they hold different numbers of entries."""
+    dets, ests = _by_score(detections), _by_score(estimates)
+    for key in sorted(dets.keys() | ests.keys()):
+        if len(dets.get(key, ())) != len(ests.get(key, ())):
+            raise ValueError(
+                f"{detections_json} and {results_csv} do not pair one box to one estimate: (scene {key[0]}, "
+                f"im {key[1]}, obj {key[2]}) has {len(dets.get(key, ()))} detection(s) and "
+                f"{len(ests.get(key, ()))} estimate(s)")
+    estimate_of = [0] * len(detections)
+    for key, det_idx in dets.items():
+        for d, e in zip(det_idx, ests[key]):
+            estimate_of[d] = e
+    return estimate_of
+
+
+def _clipped_boxes(detections, width: int, height: int) -> torch.Tensor:
+    if not detections:
+        return torch.zeros((0, 4), dtype=torch.float64)
+    boxes = torch.as_tensor(np.stack([d.box for d in detections]), dtype=torch.float64)
+    return torch.stack([boxes[:, 0].clamp(0, width), boxes[:, 1].clamp(0, height),
+                        boxes[:, 2].clamp(0, width), boxes[:, 3].clamp(0, height)], dim=1)
+
+
+def paper_records(estimates, frames, models, renderer, detections=None) -> dict[int, dict[str, np.ndarray]]:
+    """Per object: ``scores``, ``is_tp`` (per detection), ``num_gt``; per found GT instance ``add``, ``adds``
+    (fractions of the diameter), ``rot_deg``, ``trans_m``, ``vss`` of its estimate and, with ``detections``
+    (``Detection2D``, one per estimate, see ``link_detections``), ``iou``. Without ``detections`` the boxes of
+    the estimates' rendered masks are the detections (module docstring)."""
     by_image = defaultdict(list)
     for e in estimates:
         by_image[(e.scene_id, e.im_id)].append(e)
+    dets_by_image = defaultdict(list)
+    if detections is not None:
+        estimate_of = link_detections(detections, estimates)
+        for d, e in zip(detections, estimate_of):
+            dets_by_image[(d.scene_id, d.im_id)].append((d, estimates[e]))
     records: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for frame in frames:
         gts = [g for g in frame.instances if g.obj_id in models]
-        ests = by_image.get((frame.scene_id, frame.im_id), [])
         with Image.open(frame.rgb_path) as im:  # the header only
             size = im.size
         if (renderer.width, renderer.height) != size:
             renderer.resize(*size)
-        gt_masks, est_masks = _full_masks(renderer, gts, frame.K), _full_masks(renderer, ests, frame.K)
-        # Poses that project entirely outside the image have no box: they take no part in detection.
+        gt_masks = _full_masks(renderer, gts, frame.K)
+        # Ground truth that projects entirely outside the image has no box: it takes no part.
         in_image = gt_masks.flatten(1).any(1).tolist()
         gts, gt_masks = [g for g, keep in zip(gts, in_image) if keep], gt_masks[in_image]
-        in_image = est_masks.flatten(1).any(1).tolist()
-        ests, est_masks = [e for e, keep in zip(ests, in_image) if keep], est_masks[in_image]
+        if detections is None:
+            ests = by_image.get((frame.scene_id, frame.im_id), [])
+            est_masks = _full_masks(renderer, ests, frame.K)
+            in_image = est_masks.flatten(1).any(1).tolist()  # no rendered box, no detection
+            ests, est_masks = [e for e, keep in zip(ests, in_image) if keep], est_masks[in_image]
+            boxes, found_by = mask_boxes(est_masks).reshape(-1, 4), ests
+        else:
+            pairs = dets_by_image.get((frame.scene_id, frame.im_id), [])
+            found_by, ests = [d for d, _ in pairs], [e for _, e in pairs]
+            est_masks = _full_masks(renderer, ests, frame.K)
+            boxes = _clipped_boxes(found_by, *size)
         for g in gts:
             records[g.obj_id]["num_gt"].append(1)
         matched = match_detections_to_gt(
-            mask_boxes(est_masks).reshape(-1, 4), [e.score for e in ests], [e.obj_id for e in ests],
-            [0] * len(ests), mask_boxes(gt_masks).reshape(-1, 4), [g.obj_id for g in gts], [0] * len(gts),
+            boxes, [d.score for d in found_by], [d.obj_id for d in found_by], [0] * len(found_by),
+            mask_boxes(gt_masks).reshape(-1, 4), [g.obj_id for g in gts], [0] * len(gts),
         )
-        for e, j in zip(ests, matched.tolist()):
-            records[e.obj_id]["scores"].append(e.score)
-            records[e.obj_id]["is_tp"].append(j >= 0)
+        for d, j in zip(found_by, matched.tolist()):
+            records[d.obj_id]["scores"].append(d.score)
+            records[d.obj_id]["is_tp"].append(j >= 0)
         tp = [i for i, j in enumerate(matched.tolist()) if j >= 0]
         for i in tp:
             e, g = ests[i], gts[int(matched[i])]
@@ -144,10 +232,12 @@ def paper_records(estimates, frames, models, renderer) -> dict[int, dict[str, np
             rec["trans_m"].append(float(translation_error(e.t, g.t)))
         if tp:
             est_tp, gt_tp = est_masks[tp], gt_masks[matched[tp]]
-            records_iou, records_vss = pose_iou(est_tp, gt_tp).tolist(), vss(est_tp, gt_tp).tolist()
-            for i, iou, overlap in zip(tp, records_iou, records_vss):
-                records[ests[i].obj_id]["iou"].append(iou)
+            overlaps = vss(est_tp, gt_tp).tolist()
+            ious = pose_iou(est_tp, gt_tp).tolist() if detections is not None else [None] * len(tp)
+            for i, iou, overlap in zip(tp, ious, overlaps):
                 records[ests[i].obj_id]["vss"].append(overlap)
+                if iou is not None:
+                    records[ests[i].obj_id]["iou"].append(iou)
     return {obj_id: {k: np.asarray(v) for k, v in rec.items()} for obj_id, rec in sorted(records.items())}
 
 
@@ -156,16 +246,19 @@ def _mean_or_none(values) -> float | None:
 
 
 def paper_rows(records, names) -> dict[str, dict]:
-    """Table rows: F1 (best over thresholds), IoU (> 0.5), VSS (mean), ADD and ADD-S (< 10 % diameter)."""
+    """Table rows: F1 (best over thresholds), AP (all-point), IoU (> 0.5; None without it), VSS (mean), ADD
+    and ADD-S (< 10 % diameter)."""
     rows = {}
     for obj_id, rec in records.items():
         num_gt = len(rec.get("num_gt", ()))
-        f1 = None
+        f1 = ap = None
         if num_gt:
-            _, _, _, f1s = f1_sweep(rec.get("scores", np.zeros(0)), rec.get("is_tp", np.zeros(0, bool)), num_gt)
-            f1 = float(np.max(f1s))
+            scores, is_tp = rec.get("scores", np.zeros(0)), rec.get("is_tp", np.zeros(0, bool))
+            f1 = float(np.max(f1_sweep(scores, is_tp, num_gt)[3]))
+            ap = average_precision(*precision_recall_curve(scores, is_tp, num_gt)[1:])
         rows[names.get(obj_id, str(obj_id))] = {
             "F1": f1,
+            "AP": ap,
             "IoU": _mean_or_none(rec.get("iou", ()) > ACCEPT_IOU) if len(rec.get("iou", ())) else None,
             "VSS": _mean_or_none(rec.get("vss", ())),
             "ADD": _mean_or_none(rec.get("add", ()) < ACCEPT_ADD) if len(rec.get("add", ())) else None,
@@ -204,27 +297,60 @@ def write_plots(records, models, names, plot_dir: Path) -> list[Path]:
     return paths
 
 
-def _targets_or_all_gt(root: Path, frames) -> list[dict]:
-    """BOP's test_targets_bop19.json when the dataset has it, else every annotated instance is a target."""
+def dataset_targets(root: Path, frames) -> list[dict]:
+    """BOP's test_targets_bop19.json when the dataset has it, else made the way BOP made those files (the
+    toolkit's ``get_im_targets``): per image and object, inst_count = its instances with visib_fract >= 0.1
+    (every instance without scene_gt_info.json), objects with none left out."""
     if (root / "test_targets_bop19.json").is_file():
         return load_targets(root)
     counts = defaultdict(int)
     for f in frames:
         for g in f.instances:
-            counts[(f.scene_id, f.im_id, g.obj_id)] += 1
+            if g.visib_fract is None or g.visib_fract >= VISIB_GT_MIN:
+                counts[(f.scene_id, f.im_id, g.obj_id)] += 1
     return [{"scene_id": s, "im_id": i, "obj_id": o, "inst_count": n} for (s, i, o), n in sorted(counts.items())]
+
+
+def _target_rule(targets: str) -> float:
+    if targets not in TARGET_RULES:
+        raise ValueError(f"targets must be one of {sorted(TARGET_RULES)}, got {targets!r}")
+    return TARGET_RULES[targets]
+
+
+def detection_note(detections_json, num_detections: int) -> str:
+    """What the detection metrics were computed from (shown under the paper table)."""
+    if detections_json is None:
+        return ("No detections file: detection F1/AP are computed from the boxes of the estimates' rendered "
+                "poses, not from the network's boxes, and pose IoU is not computed (it would be 100 % by "
+                "construction). Pass detections=<detections.json> for the paper's protocol.")
+    return (f"Detection F1/AP from the {num_detections} network boxes of {detections_json}; pose IoU, VSS, "
+            "ADD and ADD-S from the rendered poses of their estimates.")
+
+
+def target_note(targets: str) -> str:
+    """Which ground truth the BOP recalls count (shown under the BOP table)."""
+    if targets == "toolkit":
+        return ("Valid ground truth (targets): per image and object, the inst_count most visible instances "
+                "of test_targets_bop19.json (the BOP toolkit's rule).")
+    return ("Valid ground truth (targets): the instances of the targets' objects with visib_fract >= 0.1 (the "
+            "BOP toolkit's earlier rule, not the leaderboard's).")
 
 
 def evaluate_results(
     dataset_root, results_csv, out_dir, split: str = "test", models_subdir: str | None = None,
-    names: dict[int, str] | None = None, renderer=None,
+    names: dict[int, str] | None = None, renderer=None, detections=None, targets: str = "toolkit",
 ) -> dict:
     """Score ``results_csv`` against ``dataset_root/split`` and write the report (module docstring) to ``out_dir``.
 
     models_subdir: default ``models_eval`` when present (BOP computes errors on those), else ``models``.
-    Returns ``{"paper": rows, "bop": evaluate_bop result without per-estimate arrays, "markdown": str}``.
+    detections: BOP 2D detection results JSON (one box per estimate) for the detection metrics, or None
+    (the rendered poses' boxes stand in). targets: valid ground truth of the BOP metrics, "toolkit" (the
+    inst_count most visible instances, the BOP leaderboard's rule) or "visib_fract" (visib_fract >= 0.1).
+    Returns ``{"paper": rows, "bop": evaluate_bop result without per-estimate arrays, "notes": [str],
+    "markdown": str}``.
     """
     root, out_dir, results_csv = Path(dataset_root), Path(out_dir), Path(results_csv)
+    visib_gt_min = _target_rule(targets)
     if not root.is_dir():
         raise FileNotFoundError(f"dataset root {root} does not exist")
     subdir = models_subdir or ("models_eval" if (root / "models_eval").is_dir() else "models")
@@ -232,8 +358,14 @@ def evaluate_results(
     frames = load_frames(root, split)
     estimates = read_results_csv(results_csv)
     check_estimates_in_dataset(estimates, frames, models, results_csv)
-    targets = _targets_or_all_gt(root, frames)
-    target_images = {(t["scene_id"], t["im_id"]) for t in targets}
+    boxes = None
+    if detections is not None:
+        detections = Path(detections)
+        boxes = read_detections_json(detections)
+        check_detections_in_dataset(boxes, frames, models, detections)
+        link_detections(boxes, estimates, detections, results_csv)  # fails early, naming both files
+    target_list = dataset_targets(root, frames)
+    target_images = {(t["scene_id"], t["im_id"]) for t in target_list}
     frames = [f for f in frames if (f.scene_id, f.im_id) in target_images]
     names = LMO_NAMES if names is None else names
 
@@ -243,25 +375,31 @@ def evaluate_results(
 
         renderer = Renderer({i: m.mesh for i, m in models.items()}, 640, 480)
     try:
-        records = paper_records(estimates, frames, models, renderer)
-        bop = evaluate_bop(estimates, frames, models, targets, renderer)
+        records = paper_records(estimates, frames, models, renderer, boxes)
+        bop = evaluate_bop(estimates, frames, models, target_list, renderer, visib_gt_min=visib_gt_min)
     finally:
         if own_renderer:
             renderer.close()
 
     paper = paper_rows(records, names)
     bop_table = bop_rows(bop, names)
+    notes = [detection_note(detections, len(boxes or ()))]
+    bop_notes = [target_note(targets), *bop["notes"]]
     markdown = (
         f"## Paper metrics ({len(estimates)} estimates, {sum(len(r.get('num_gt', ())) for r in records.values())}"
-        f" ground-truth instances)\n\n{format_markdown(paper, PAPER_COLUMNS)}\n"
-        f"## BOP'19 metrics ({bop['targets_count']} targets)\n\n{format_markdown(bop_table, BOP_COLUMNS)}"
-        + "".join(f"\n_{note}_\n" for note in bop["notes"])
+        f" ground-truth instances)\n\n{format_markdown(paper, PAPER_COLUMNS)}"
+        + "".join(f"\n_{note}_\n" for note in notes)
+        + f"\n## BOP'19 metrics ({bop['targets_count']} targets)\n\n{format_markdown(bop_table, BOP_COLUMNS)}"
+        + "".join(f"\n_{note}_\n" for note in bop_notes)
     )
     write_text_atomic(out_dir / "metrics.md", markdown)
     write_text_atomic(out_dir / "paper_metrics.csv", format_csv(paper, PAPER_COLUMNS))
     write_text_atomic(out_dir / "bop_metrics.csv", format_csv(bop_table, BOP_COLUMNS))
     summary = {k: v for k, v in bop.items() if k not in ("errors", "recalls")}
     summary["recalls"] = {k: None if v is None else np.asarray(v).tolist() for k, v in bop["recalls"].items()}
-    write_text_atomic(out_dir / "metrics.json", json.dumps({"paper": paper, "bop": summary}, indent=1, default=str))
+    summary["targets"] = targets
+    meta = {"detections": None if detections is None else str(detections), "notes": notes}
+    write_text_atomic(out_dir / "metrics.json",
+                      json.dumps({"paper": paper, "paper_meta": meta, "bop": summary}, indent=1, default=str))
     write_plots(records, models, names, out_dir / "plots")
-    return {"paper": paper, "bop": summary, "markdown": markdown}
+    return {"paper": paper, "bop": summary, "notes": notes, "markdown": markdown}

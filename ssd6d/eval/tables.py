@@ -1,4 +1,4 @@
-"""Per-object result tables like the paper's (F1; IoU, VSS, ADD, ADD-S; BOP recalls) as Markdown and CSV.
+"""Per-object result tables like the paper's (F1, AP; IoU, VSS, ADD, ADD-S; BOP recalls) as Markdown and CSV.
 
 A table is ``rows: {object name or id: {column: value}}`` with values in [0, 1] (shown as percentages in
 Markdown, as fractions in CSV) or None for "not computed" (``n/a`` in Markdown, empty in CSV; never 0).
@@ -16,7 +16,7 @@ from pathlib import Path
 from ssd6d.io import write_atomic
 
 BOP_COLUMNS = ("AR_VSD", "AR_MSSD", "AR_MSPD", "AR")
-PAPER_COLUMNS = ("F1", "IoU", "VSS", "ADD", "ADD-S")
+PAPER_COLUMNS = ("F1", "AP", "IoU", "VSS", "ADD", "ADD-S")
 
 # LM-O object names (BOP ids), for readable tables.
 LMO_NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher"}

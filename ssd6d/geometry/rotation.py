@@ -74,6 +74,15 @@ def check_rotation(R: Tensor, atol: float = 1e-3, name: str = "R") -> Tensor:
     return R
 
 
+def nearest_rotation(R: Tensor) -> Tensor:
+    """The rotations (..., 3, 3) nearest to R in the Frobenius norm (SVD projection onto SO(3)), e.g. of BOP's
+    ground truth rotations, which are off by ~1e-3 after rounding."""
+    U, _, Vh = torch.linalg.svd(R)
+    sign = torch.ones_like(R[..., 0])
+    sign[..., 2] = torch.linalg.det(U @ Vh).sign()
+    return (U * sign[..., None, :]) @ Vh
+
+
 def geodesic_angle(R1: Tensor, R2: Tensor) -> Tensor:
     """Angle (radians, in [0, pi]) of ``R1 @ R2^T`` for rotations (..., 3, 3), broadcast; returns (...).
 

@@ -1,4 +1,4 @@
-"""The discrete viewpoint sphere and in-plane rotation bins of SSD-6D.
+"""The discrete viewpoint sphere and in-plane rotation bins of SSD-6D, and ``ViewConfig``, their settings.
 
 Conventions: a *view* is a unit vector from the object centre to the camera, expressed in the object
 frame. The upper hemisphere is ``z >= 0`` with the equator included. Angles are radians.
@@ -9,8 +9,12 @@ same vertex set as ``trimesh.creation.icosphere``). Level 3 gives 642 vertices, 
 hemisphere.
 """
 
+from __future__ import annotations
+
 import itertools
 import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import Tensor
@@ -100,3 +104,56 @@ def inplane_angles(min_deg: float = -45.0, max_deg: float = 45.0, step_deg: floa
             f"in-plane range [{min_deg}, {max_deg}] is not a whole number of {step_deg} deg steps"
         )
     return torch.deg2rad(torch.linspace(min_deg, max_deg, round(steps) + 1, dtype=torch.float64)).float()
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """The (view, in-plane) classes a network predicts: the views of ``view_sphere(level, hemisphere)`` and
+    the bins ``inplane_angles(inplane_min_deg, inplane_max_deg, inplane_step_deg)`` (degrees).
+
+    The one home of these settings: the ``conf/views/`` group builds it, training data, labels, scene
+    sampling and detection take it, and checkpoints keep it as the flat meta keys ``META_KEYS``
+    (``view_level``, ``hemisphere``, ``inplane_*_deg``, as every checkpoint has stored them).
+    """
+
+    level: int = 3
+    hemisphere: bool = True
+    inplane_min_deg: float = -45.0
+    inplane_max_deg: float = 45.0
+    inplane_step_deg: float = 5.0
+
+    META_KEYS = ("view_level", "hemisphere", "inplane_min_deg", "inplane_max_deg", "inplane_step_deg")
+
+    def __post_init__(self):
+        if self.level < 0:
+            raise ValueError(f"view sphere level must be >= 0, got {self.level}")
+        inplane_angles(self.inplane_min_deg, self.inplane_max_deg, self.inplane_step_deg)  # checks the range
+
+    @classmethod
+    def of(cls, value: ViewConfig | Mapping | None) -> ViewConfig:
+        """Itself, a ``conf/views`` mapping (its keys are the fields), or the default for None."""
+        if value is None or isinstance(value, ViewConfig):
+            return value or cls()
+        return cls(**dict(value))
+
+    @classmethod
+    def from_meta(cls, meta: Mapping) -> ViewConfig:
+        """The view configuration of a checkpoint's meta dict."""
+        level, hemisphere, *inplane = (meta[key] for key in cls.META_KEYS)
+        return cls(int(level), bool(hemisphere), *(float(v) for v in inplane))
+
+    def to_meta(self) -> dict:
+        """The checkpoint meta entries, ``META_KEYS`` -> values."""
+        return dict(zip(self.META_KEYS, asdict(self).values()))
+
+    @property
+    def inplane_range_deg(self) -> tuple[float, float]:
+        return self.inplane_min_deg, self.inplane_max_deg
+
+    def views(self) -> Tensor:
+        """(V, 3) float32 unit view vectors (``view_sphere``)."""
+        return view_sphere(self.level, self.hemisphere)
+
+    def inplanes(self) -> Tensor:
+        """(R,) float32 in-plane bin angles in radians (``inplane_angles``)."""
+        return inplane_angles(self.inplane_min_deg, self.inplane_max_deg, self.inplane_step_deg)

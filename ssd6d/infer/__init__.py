@@ -2,6 +2,7 @@
 6D pose hypotheses (top views x top in-plane angles, translation from the box via cached reference tables)."""
 
 from ssd6d.geometry.rotation import ray_rotation
+from ssd6d.infer.config import DecoderConfig
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.detector import Detector, PoseDecoder, object_view_mask
@@ -11,6 +12,7 @@ from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR, ReferenceTable
 __all__ = [
     "DEFAULT_CACHE_DIR",
     "BoxDetections",
+    "DecoderConfig",
     "Detections",
     "Detector",
     "HypothesisPool",

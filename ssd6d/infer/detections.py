@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ssd6d.data.bop import PoseEstimate
+from ssd6d.data.bop import Detection2D, PoseEstimate
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,5 +79,14 @@ class Detections:
         R, t = self.best_R.double().cpu().numpy(), self.best_t.double().cpu().numpy()
         return [
             PoseEstimate(scene_id, im_id, int(obj_id), float(score), R[i], t[i], time)
+            for i, (obj_id, score) in enumerate(zip(self.obj_ids.tolist(), self.scores.tolist()))
+        ]
+
+    def to_detections_2d(self, scene_id: int, im_id: int, time: float = -1.0) -> list[Detection2D]:
+        """One BOP 2D detection per detection: its network box (xyxy, not the box of its rendered pose), in
+        the same order and with the same score as ``to_pose_estimates``."""
+        boxes = self.boxes.double().cpu().numpy()
+        return [
+            Detection2D(scene_id, im_id, int(obj_id), float(score), boxes[i], time)
             for i, (obj_id, score) in enumerate(zip(self.obj_ids.tolist(), self.scores.tolist()))
         ]

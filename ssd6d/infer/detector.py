@@ -13,7 +13,6 @@ thresholds), so it also decodes outputs that did not come from a network (the or
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -23,10 +22,11 @@ from ssd6d.data.bop import ObjectModel
 from ssd6d.geometry.boxes import DEFAULT_VARIANCES
 from ssd6d.geometry.camera import check_intrinsics
 from ssd6d.geometry.symmetry import symmetric_view_mask, symmetry_rotations
+from ssd6d.infer.config import DecoderConfig
 from ssd6d.infer.decode import class_thresholds, decode_detections
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.pool import hypothesis_pool
-from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR, ReferenceTable
+from ssd6d.infer.reference_table import ReferenceTable
 from ssd6d.model.ssd6d import SSD6D
 
 OUTPUT_KEYS = ("cls_logits", "view_logits", "inplane_logits", "box_offsets")
@@ -50,10 +50,8 @@ class PoseDecoder:
         obj_ids: dataset object id of each foreground class (class c <-> logit c + 1).
         tables: one ``ReferenceTable`` per class, all with the same views, in-plane angles and z_ref.
         view_masks: (C, V) bool views each class can take (default: all).
-        score_threshold: scalar or one per class. nms_iou, top_k, pre_nms_top_k: see ``decode_detections``.
-        top_views, top_inplanes: pool size per detection. off_axis, box_fit_iterations: see ``ssd6d.infer.pool``
-            (off_axis True: networks are trained on ray-relative labels; False only for old checkpoints
-            trained on on-axis labels).
+        config: the thresholds, NMS, pool size and box fit (``DecoderConfig``; its z_ref and cache_dir are
+            the tables' business, see ``from_models``).
     """
 
     def __init__(
@@ -63,14 +61,7 @@ class PoseDecoder:
         obj_ids: Sequence[int],
         tables: Sequence[ReferenceTable],
         view_masks: Tensor | None = None,
-        score_threshold: float | Sequence[float] = 0.5,
-        nms_iou: float = 0.45,
-        top_k: int = 100,
-        pre_nms_top_k: int = 1000,
-        top_views: int = 3,
-        top_inplanes: int = 3,
-        off_axis: bool = True,
-        box_fit_iterations: int = 3,
+        config: DecoderConfig = DecoderConfig(),
         variances: tuple[float, float] = DEFAULT_VARIANCES,
     ):
         if len(tables) != len(obj_ids) or not obj_ids:
@@ -103,15 +94,11 @@ class PoseDecoder:
         hulls = [t.hull_vertices.float() for t in tables]
         longest = max(len(h) for h in hulls)
         self.points = torch.stack([torch.cat([h, h[:1].expand(longest - len(h), 3)]) for h in hulls])
-        self.box_fit_iterations = box_fit_iterations
-        self.score_threshold = class_thresholds(score_threshold, len(obj_ids))
-        self.nms_iou, self.top_k, self.pre_nms_top_k = nms_iou, top_k, pre_nms_top_k
-        self.top_views, self.top_inplanes, self.off_axis, self.variances = (
-            top_views,
-            top_inplanes,
-            off_axis,
-            variances,
-        )
+        self.config, self.variances = config, variances
+        self.box_fit_iterations, self.off_axis = config.box_fit_iterations, config.off_axis
+        self.score_threshold = class_thresholds(config.score_threshold, len(obj_ids))
+        self.nms_iou, self.top_k, self.pre_nms_top_k = config.nms_iou, config.top_k, config.pre_nms_top_k
+        self.top_views, self.top_inplanes = config.top_views, config.top_inplanes
 
     @classmethod
     def from_models(
@@ -122,20 +109,19 @@ class PoseDecoder:
         models: Mapping[int, ObjectModel],
         views: Tensor,
         inplanes: Tensor,
-        z_ref: float = 0.5,
-        cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
-        **kwargs,
+        config: DecoderConfig = DecoderConfig(),
     ) -> PoseDecoder:
-        """Reference tables (cached) and symmetry view masks built from the object models; ``kwargs`` as in
-        ``__init__``."""
+        """Reference tables (rendered at ``config.z_ref``, cached in ``config.cache_dir``) and symmetry view
+        masks built from the object models."""
         missing = [i for i in obj_ids if i not in models]
         if missing:
             raise ValueError(f"no object model for object ids {missing} (have {sorted(models)})")
         tables = [
-            ReferenceTable.build(models[i].mesh.vertices, views, inplanes, z_ref, cache_dir) for i in obj_ids
+            ReferenceTable.build(models[i].mesh.vertices, views, inplanes, config.z_ref, config.cache_dir)
+            for i in obj_ids
         ]
         masks = torch.stack([object_view_mask(models[i], views) for i in obj_ids])
-        return cls(priors, input_size, obj_ids, tables, view_masks=masks, **kwargs)
+        return cls(priors, input_size, obj_ids, tables, view_masks=masks, config=config)
 
     @property
     def pool_size(self) -> int:
@@ -199,9 +185,9 @@ class Detector:
     Args:
         model: the network; its classes, views and in-plane bins must match obj_ids, views, inplanes.
         obj_ids, models, views, inplanes: the classes' object ids and models, the (view, in-plane) configuration.
+        config: the decoding settings (``DecoderConfig``, conf/infer/).
         K_default: (3, 3) intrinsics used when ``detect`` gets none (they must belong to the images' size).
         image_size: network input S (default: the backbone's).
-        z_ref, cache_dir: reference tables (see ``ReferenceTable.build``). kwargs: ``PoseDecoder`` options.
     """
 
     def __init__(
@@ -211,11 +197,9 @@ class Detector:
         models: Mapping[int, ObjectModel],
         views: Tensor,
         inplanes: Tensor,
+        config: DecoderConfig = DecoderConfig(),
         K_default: Tensor | None = None,
         image_size: int | None = None,
-        z_ref: float = 0.5,
-        cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
-        **kwargs,
     ):
         counts = (len(obj_ids), len(views), len(inplanes))
         if counts != (model.num_classes, model.num_views, model.num_inplanes):
@@ -235,9 +219,7 @@ class Detector:
             models,
             views,
             inplanes,
-            z_ref,
-            cache_dir,
-            **kwargs,
+            config,
         )
 
     @torch.no_grad()

@@ -12,8 +12,10 @@ from collections.abc import Mapping
 import cv2
 import numpy as np
 import skimage.util
+import torch
 
 from ssd6d.data.bop import ObjectModel
+from ssd6d.geometry.camera import project_points, transform_points
 from ssd6d.infer.detections import Detections
 from ssd6d.render.overlay import PALETTE, overlay_masks
 from ssd6d.render.renderer import Renderer
@@ -21,10 +23,12 @@ from ssd6d.render.renderer import Renderer
 AXIS_COLOURS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))  # RGB for model x, y, z
 
 
-def _project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixels (N, 2) of camera-frame points (N, 3), z > 0."""
-    uvw = points @ K.T
-    return uvw[:, :2] / uvw[:, 2:]
+def axis_pixels(detections: Detections, K: np.ndarray, models: Mapping[int, ObjectModel]) -> np.ndarray:
+    """(N, 4, 2) int pixels of each best pose's origin and x, y, z axis ends (half a diameter long)."""
+    lengths = torch.tensor([0.5 * models[i].diameter for i in detections.obj_ids.tolist()], dtype=torch.float64)
+    ends = torch.cat([torch.zeros(1, 3), torch.eye(3)]).double() * lengths[:, None, None]  # (N, 4, 3)
+    points = transform_points(detections.best_R.double(), detections.best_t.double(), ends)
+    return project_points(points, torch.from_numpy(K)).round().int().numpy()
 
 
 def draw_detections(
@@ -57,6 +61,7 @@ def draw_detections(
         )
         return out
     line = max(1, round(min(width, height) / 240))
+    axes = axis_pixels(detections, K, models)
     for i, (obj_id, score) in enumerate(zip(obj_ids, detections.scores.tolist())):
         colour = tuple(int(c * 255) for c in colours[i])
         x1, y1, x2, y2 = (round(v) for v in detections.boxes[i].tolist())
@@ -71,9 +76,6 @@ def draw_detections(
             line,
             cv2.LINE_AA,
         )
-        length = 0.5 * models[obj_id].diameter
-        axes = np.vstack([np.zeros(3), np.eye(3) * length]) @ R[i].T + t[i]  # origin, x, y, z ends
-        uv = _project(axes, K).round().astype(int)
         for k, axis_colour in enumerate(AXIS_COLOURS):
-            cv2.line(out, tuple(uv[0]), tuple(uv[k + 1]), axis_colour, line, cv2.LINE_AA)
+            cv2.line(out, tuple(axes[i, 0].tolist()), tuple(axes[i, k + 1].tolist()), axis_colour, line, cv2.LINE_AA)
     return out

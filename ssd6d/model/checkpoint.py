@@ -51,14 +51,14 @@ import trimesh
 from torch import nn
 
 from ssd6d.data.bop import ObjectModel, load_models
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.io import atomic_path
 from ssd6d.model.backbone import BACKBONES, build_backbone
 from ssd6d.model.ssd6d import SSD6D
 
 FORMAT, VERSION = "ssd6d-checkpoint", 2
 READABLE_VERSIONS = (1, 2)
-META_KEYS = ("obj_ids", "view_level", "hemisphere", "inplane_min_deg", "inplane_max_deg", "inplane_step_deg",
-             "image_size", "K", "width", "height", "dataset_root")
+META_KEYS = ("obj_ids", *ViewConfig.META_KEYS, "image_size", "K", "width", "height", "dataset_root")
 ARCHITECTURE_KEYS = ("backbone", "num_classes", "num_views", "num_inplanes", "image_size", "freeze_backbone",
                      "trainable_stages", "aspect_ratios", "scales", "head_channels")
 # architecture keys added after version 1 files were first written, with the value older files mean

@@ -7,6 +7,7 @@ and ``rgbd`` pick the mode, so ``refine=rgb refine.rgb.n_rounds=4`` works on eve
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -91,6 +92,15 @@ class RefineConfig:
             raise ValueError(f"refine mode must be one of {REFINE_MODES}, got {self.mode!r}")
         if self.verify is not None and self.verify not in VERIFY_MODES:
             raise ValueError(f"refine.verify must be one of {VERIFY_MODES} or null, got {self.verify!r}")
+
+    @classmethod
+    def of(cls, value: RefineConfig | Mapping | str | None) -> RefineConfig:
+        """Itself, a ``conf/refine`` mapping, or a mode name ("none", "rgb", "rgbd"; None = "none")."""
+        if isinstance(value, RefineConfig):
+            return value
+        if value is None or isinstance(value, str):
+            return cls(mode=value or "none")
+        return cls.from_dict(dict(value))
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> RefineConfig:

@@ -25,7 +25,7 @@ from kornia.geometry.conversions import vector_to_skew_symmetric_matrix
 from torch import Tensor
 
 from ssd6d.geometry.camera import backproject_points, check_intrinsics
-from ssd6d.geometry.rotation import check_rotation
+from ssd6d.geometry.rotation import check_rotation, nearest_rotation
 from ssd6d.render.renderer import Renderer
 
 ROTATION_TOLERANCE = 1e-2  # max |R^T R - I| entry accepted (and projected) in input rotations
@@ -93,14 +93,6 @@ def check_hypotheses(K, R, t, obj_ids, image_size: tuple[int, int]):
     if len(image_size) != 2 or min(image_size) < 1:
         raise ValueError(f"image_size must be (H, W), got {image_size}")
     return K[0], R, t, obj_ids
-
-
-def nearest_rotation(R: Tensor) -> Tensor:
-    """The rotations (..., 3, 3) nearest to R in the Frobenius norm (SVD projection onto SO(3))."""
-    U, _, Vh = torch.linalg.svd(R)
-    sign = torch.ones_like(R[..., 0])
-    sign[..., 2] = torch.linalg.det(U @ Vh)
-    return (U * sign[..., None, :]) @ Vh
 
 
 def check_image(image: Tensor) -> Tensor:

@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.model.checkpoint import complete_model_config
 
 CHECKPOINT_DIR = "checkpoints"
@@ -74,7 +75,9 @@ def fixed_setting_changes(payload: dict, model_config: dict, meta: dict, data: d
     configured = {"model": complete_model_config(model_config), "meta": fixed_meta}
     saved_data = (payload["extra"] or {}).get("data")
     if saved_data is not None and data is not None:
-        saved["data"], configured["data"] = saved_data, data
+        # the view settings are compared in meta; files written before conf/views held them in data too
+        saved["data"] = {k: v for k, v in saved_data.items() if k not in (*ViewConfig.META_KEYS, "views")}
+        configured["data"] = {k: v for k, v in data.items() if k != "views"}
     saved_objects, configured_objects = object_identities(payload.get("objects")), object_identities(objects)
     if saved_objects is not None and configured_objects is not None:
         saved["objects"], configured["objects"] = saved_objects, configured_objects

@@ -128,6 +128,7 @@ class Trainer:
         settings: TrainSettings,
         objects: list[dict] | None = None,
         data_config: dict | None = None,
+        inference: dict | None = None,
     ):
         self.model, self.loss_fn, self.optimizer, self.scheduler = model, loss_fn, optimizer, scheduler
         self.augment = augment.to(context.device)
@@ -136,6 +137,7 @@ class Trainer:
         self.model_config, self.meta = model_config, meta
         self.objects = objects  # the meshes and models_info every checkpoint carries (checkpoint.object_entries)
         self.data_config = data_config  # the data settings a resume must keep (ssd6d.train.data_settings)
+        self.inference = inference  # decoding and refinement settings to ship with it (ssd6d.train.inference_settings)
         self.checkpoint_dir = Path(run_dir) / CHECKPOINT_DIR
         self.logger = RunLogger(Path(run_dir) / "tensorboard", enabled=context.is_main)
         self.step = 0
@@ -209,7 +211,8 @@ class Trainer:
         if not self.context.is_main:
             return
         s = self.settings
-        extra = {"best": self.best, "monitor": s.monitor, "monitor_mode": s.monitor_mode, "data": self.data_config}
+        extra = {"best": self.best, "monitor": s.monitor, "monitor_mode": s.monitor_mode, "data": self.data_config,
+                 "inference": self.inference}
         save_checkpoint(path, self.model, self.model_config, self.meta, self.optimizer, self.step, self.scheduler,
                         extra=extra, objects=self.objects)
 

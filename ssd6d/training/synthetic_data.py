@@ -30,6 +30,7 @@ from ssd6d.data.bop import load_models, load_models_info
 from ssd6d.data.compose import CompositionConfig, SceneComposer
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset
 from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.render.view_bank import ViewBank, ViewBankConfig, load_or_render_view_bank
 from ssd6d.training.batches import (
     CollateWithTargets,
@@ -81,10 +82,11 @@ class SyntheticTrainingData:
         folder: None renders online; a path writes (or completes) a BOP dataset there and reads it.
         workers: render processes when pre-generating ``folder``.
         background_dir: folder of background photos (None = scikit-image's photographs).
-        view_level, hemisphere, inplane_*_deg: the view sphere and in-plane bins (labels and sampling).
+        views: the view sphere and in-plane bins of the labels and the pose sampling (``ViewConfig``, or
+            a ``conf/views`` mapping).
         scene: further ``SceneConfig`` fields (min_objects, max_objects, distance_range, ...).
         compose: None, or the composed-batch settings: the bank's ``bank_view_level`` (None =
-            ``view_level``), ``bank_distances`` (None = the geometric mean of ``distance_range``),
+            ``views.level``), ``bank_distances`` (None = the geometric mean of ``distance_range``),
             ``crop_size``, ``num_lights``, ``max_lights``, ``material_jitter``; ``cache_dir`` (None = no
             cache), ``workers`` (bank render processes), ``max_backgrounds``, ``prefetch``; every other key
             is a ``CompositionConfig`` field (randomization of the composed scenes).
@@ -103,11 +105,7 @@ class SyntheticTrainingData:
         background_dir: str | Path | None = None,
         width: int = 640,
         height: int = 480,
-        view_level: int = 3,
-        hemisphere: bool = True,
-        inplane_min_deg: float = -45.0,
-        inplane_max_deg: float = 45.0,
-        inplane_step_deg: float = 5.0,
+        views: ViewConfig | dict | None = None,
         scene: dict | None = None,
         compose: dict | None = None,
     ):
@@ -121,19 +119,16 @@ class SyntheticTrainingData:
         scene = dict(scene or {})
         if "distance_range" in scene:
             scene["distance_range"] = tuple(scene["distance_range"])
-        config = SceneConfig(width=width, height=height, hemisphere=hemisphere, view_level=view_level,
-                             inplane_min_deg=inplane_min_deg,
-                             inplane_max_deg=inplane_max_deg, inplane_step_deg=inplane_step_deg, **scene)
+        views = ViewConfig.of(views)
+        config = SceneConfig(width=width, height=height, views=views, **scene)
         models = load_models(self.root, obj_ids=self.obj_ids)
         self.models, self.scene_config, self.background_dir = models, config, background_dir
         self.compose = dict(compose) if compose is not None else None
         self._bank: ViewBank | None = None
-        self.labeler = PoseLabeler(models, view_level, hemisphere, inplane_min_deg, inplane_max_deg, inplane_step_deg)
+        self.labeler = PoseLabeler(models, views)
         self.generator = SceneGenerator(models, config, BackgroundPool(background_dir))
         self.meta = {
-            "obj_ids": self.obj_ids, "view_level": view_level, "hemisphere": hemisphere, "inplane_min_deg": inplane_min_deg,
-            "inplane_max_deg": inplane_max_deg, "inplane_step_deg": inplane_step_deg, "image_size": image_size,
-            "K": self.generator.K.tolist(), "width": width, "height": height, "dataset_root": str(self.root),
+            "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size, "K": self.generator.K.tolist(), "width": width, "height": height, "dataset_root": str(self.root),
         }
 
     def prepare(self) -> None:
@@ -148,8 +143,8 @@ class SyntheticTrainingData:
         c, scene = self.compose, self.scene_config
         distances = c.get("bank_distances") or [math.sqrt(scene.distance_range[0] * scene.distance_range[1])]
         level = c.get("bank_view_level")
-        return ViewBankConfig(view_level=self.meta["view_level"] if level is None else level,
-                              hemisphere=scene.hemisphere, distances=tuple(float(d) for d in distances),
+        return ViewBankConfig(view_level=scene.views.level if level is None else level,
+                              hemisphere=scene.views.hemisphere, distances=tuple(float(d) for d in distances),
                               crop_size=c.get("crop_size", 128), num_lights=c.get("num_lights", 4),
                               max_lights=c.get("max_lights", 1), material_jitter=c.get("material_jitter", False))
 
@@ -168,7 +163,7 @@ class SyntheticTrainingData:
         config = CompositionConfig(
             image_size=S, min_objects=scene.min_objects, max_objects=scene.max_objects,
             distance_range=scene.distance_range, border_margin=scene.border_margin,
-            inplane_min_deg=scene.inplane_min_deg, inplane_max_deg=scene.inplane_max_deg,
+            inplane_min_deg=scene.views.inplane_min_deg, inplane_max_deg=scene.views.inplane_max_deg,
             min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels,
             **{key: tuple(v) if isinstance(v, list) else v for key, v in self.compose.items()
                if key not in _BANK_AND_RUNTIME_KEYS},

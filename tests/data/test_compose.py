@@ -12,6 +12,7 @@ from ssd6d.data.bop import load_models
 from ssd6d.data.compose import CompositionConfig, SceneComposer, boxes_of_masks, homography_area_scale
 from ssd6d.data.dataset import PoseLabeler
 from ssd6d.geometry.rotation import geodesic_angle, ray_rotation, rotation_from_view_inplane
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer.pool import hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
 from ssd6d.render.view_bank import ViewBankConfig, render_view_bank
@@ -34,7 +35,7 @@ def composer(models):
     bank = render_view_bank({i: m.mesh for i, m in models.items()},
                             ViewBankConfig(view_level=0, distances=(BANK_DISTANCE,), crop_size=192, num_lights=1),
                             progress=False)
-    labeler = PoseLabeler(models, 0, True, -30.0, 30.0, 15.0)
+    labeler = PoseLabeler(models, ViewConfig(0, True, -30.0, 30.0, 15.0))
     config = CompositionConfig(image_size=S, max_objects=3, distance_range=(0.35, 0.5), inplane_min_deg=-30,
                                inplane_max_deg=30, min_visib_pixels=50)
     return SceneComposer(bank, labeler, background_tensor(BackgroundPool(), 96, max_images=3), K, config)

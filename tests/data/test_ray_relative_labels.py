@@ -22,6 +22,7 @@ from ssd6d.geometry.rotation import (
     rotation_from_view_inplane,
 )
 from ssd6d.geometry.symmetry import assign_view_inplane
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.render.renderer import Renderer
 
 OBJ_ID = 1  # LM-O's ape, no symmetry
@@ -55,7 +56,7 @@ def ray_relative_pose() -> torch.Tensor:
 def test_same_ray_relative_pose_same_label_and_same_look(demo):
     models, camera = demo
     K, width, height = camera["K"], camera["width"], camera["height"]
-    labeler = PoseLabeler(models, view_level=3)
+    labeler = PoseLabeler(models, ViewConfig(3))
     u = corner_ray(K, width, height, OFF_AXIS_DEG)
     R_rel = ray_relative_pose()
     R_ray = ray_rotation(torch.from_numpy(u))
@@ -95,7 +96,7 @@ def test_same_ray_relative_pose_same_label_and_same_look(demo):
 
 def test_real_lmo_instances_are_labelled_ray_relative(lmo_dir):
     models = load_models(lmo_dir)
-    labeler = PoseLabeler(models, view_level=3)
+    labeler = PoseLabeler(models, ViewConfig(3))
     dataset = BopDetectionDataset(lmo_dir, labeler, split="test")
     frames = load_frames(lmo_dir, "test")
     differs, count = 0, 0

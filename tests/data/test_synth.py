@@ -28,7 +28,7 @@ from ssd6d.data.synth import (
 )
 from ssd6d.geometry.camera import box_from_points, project_points
 from ssd6d.geometry.rotation import geodesic_angle, nearest_view_inplane, ray_relative_rotation
-from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.geometry.views import ViewConfig
 
 CONFIG = SceneConfig(width=96, height=72, min_objects=2, max_objects=3, distance_range=(0.3, 0.6),
                      min_visib_fract=0.3, min_visib_pixels=10)
@@ -79,12 +79,12 @@ def test_scene_ground_truth_matches_projection_and_config(generator):
 
 
 def test_sampled_ray_relative_inplane_angles_stay_in_the_binned_range():
-    """The ray-relative pose R_ray(t)^T R (what the picture shows) has an in-range label at view_level;
+    """The ray-relative pose R_ray(t)^T R (what the picture shows) has an in-range label at its view level;
     the optical-axis one does not always (off-axis objects are turned by up to ~30 deg)."""
     for level in (1, 3):
-        R, t = sample_poses(np.random.default_rng(level), 1000, SceneConfig(view_level=level),
+        R, t = sample_poses(np.random.default_rng(level), 1000, SceneConfig(views=ViewConfig(level)),
                             scaled_kinect_K(640, 480))
-        labeler = PoseLabeler(toy_models(), view_level=level)
+        labeler = PoseLabeler(toy_models(), ViewConfig(level))
         R_rel = ray_relative_rotation(torch.from_numpy(R), torch.from_numpy(t))
         label = nearest_view_inplane(R_rel, labeler.views, labeler.inplanes)
         assert label.in_range.all()
@@ -105,8 +105,7 @@ def test_sampled_ray_relative_inplane_angles_stay_in_the_binned_range():
 
 def test_generated_instances_have_in_range_ray_relative_labels(generator):
     """Rendered scenes keep the sampler's guarantee: each kept instance's ray-relative label is in range."""
-    views = view_sphere(CONFIG.view_level, CONFIG.hemisphere).double()
-    bins = inplane_angles(CONFIG.inplane_min_deg, CONFIG.inplane_max_deg, CONFIG.inplane_step_deg).double()
+    views, bins = CONFIG.views.views().double(), CONFIG.views.inplanes().double()
     count = 0
     for index in range(4):
         scene = generator.generate(seed=5, index=index)
@@ -131,7 +130,7 @@ def test_written_dataset_reads_back_exactly(generator, tmp_path):
     root = write_synthetic_dataset(tmp_path / "ds", generator, num_images=5, seed=1, progress=False)
     frames = load_frames(root, "train")
     assert [f.im_id for f in frames] == list(range(5))
-    labeler = PoseLabeler(load_models(root), view_level=2)
+    labeler = PoseLabeler(load_models(root), ViewConfig(2))
     dataset = BopDetectionDataset(root, labeler, split="train")
     for frame, sample in zip(frames, dataset):
         scene = generator.generate(1, frame.im_id)
@@ -240,7 +239,7 @@ def _labels(batch):
 def test_dataloader_workers_render_after_parent_made_a_gl_context(context):
     generator = SceneGenerator(toy_models(), CONFIG)
     generator.generate(0, 0)  # the parent now holds an EGL context: the trap for forked workers
-    dataset = SyntheticSceneDataset(generator, PoseLabeler(generator.models, view_level=1), length=4, seed=9)
+    dataset = SyntheticSceneDataset(generator, PoseLabeler(generator.models, ViewConfig(1)), length=4, seed=9)
     loader = DataLoader(dataset, batch_size=2, num_workers=2, collate_fn=collate_detection,
                         multiprocessing_context=multiprocessing.get_context(context), timeout=120)
     in_workers = list(loader)

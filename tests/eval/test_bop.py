@@ -246,8 +246,44 @@ def test_evaluate_bop_keeps_top_inst_count_and_never_matches_invalid_gt():
     estimates.append(Est(1, 1, 1, 0.95, np.eye(3), Z1 + 0.3 * DX))
     result = evaluate_bop(estimates, frames, models, targets, image_width=640)
     np.testing.assert_allclose(result["recalls"]["mssd"], [1 / 3] * 10)
-    # visib_gt_min < 0: the inst_count most visible instances are valid (current toolkit): same targets here.
-    assert evaluate_bop(*_scene(), image_width=640, visib_gt_min=-1)["AR_MSSD"] == pytest.approx(17 / 30)
+    # visib_gt_min >= 0: every target object's instance >= 10 % visible is valid (earlier toolkit): same here.
+    assert evaluate_bop(*_scene(), image_width=640, visib_gt_min=0.1)["AR_MSSD"] == pytest.approx(17 / 30)
+
+
+def test_toolkit_and_visib_fract_rules_disagree_where_inst_count_and_visibility_do():
+    """Frame 1: two well visible cubes, the targets ask for one; frame 2: two cubes below 10 % visible, the
+    targets ask for both. Every estimate sits exactly on a GT instance."""
+    I = np.eye(3)
+    frames = [Frame(1, 1, K, None, None, (Gt(1, I, Z1, 0.9), Gt(1, I, Z1 + 0.3 * DX, 0.6))),
+              Frame(1, 2, K, None, None, (Gt(1, I, Z1, 0.05), Gt(1, I, Z1 + 0.2 * DX, 0.04)))]
+    targets = [{"scene_id": 1, "im_id": 1, "obj_id": 1, "inst_count": 1},
+               {"scene_id": 1, "im_id": 2, "obj_id": 1, "inst_count": 2}]
+    estimates = [Est(1, 1, 1, 0.9, I, Z1 + 0.3 * DX),  # frame 1's second (less visible) cube: the one kept
+                 Est(1, 1, 1, 0.5, I, Z1),  # its first cube, beyond inst_count 1: dropped
+                 Est(1, 2, 1, 0.8, I, Z1), Est(1, 2, 1, 0.7, I, Z1 + 0.2 * DX)]
+    # Toolkit rule: valid = frame 1's most visible cube + both of frame 2 = 3; the kept frame-1 estimate is on the
+    # invalid cube (0.3 m = 1.7 d from the valid one: never correct), frame 2's two match -> recall 2/3.
+    toolkit = evaluate_bop(estimates, frames, {1: CUBE_MODEL}, targets, image_width=640)
+    assert toolkit["targets_count"] == 3 and toolkit["visib_gt_min"] == -1
+    np.testing.assert_allclose(toolkit["recalls"]["mssd"], [2 / 3] * 10)
+    np.testing.assert_allclose(toolkit["recalls"]["mspd"], [2 / 3] * 10)
+    # visib_fract >= 0.1: valid = frame 1's two cubes (frame 2's are too occluded) = 2; the kept estimate
+    # matches the second one -> recall 1/2.
+    old = evaluate_bop(estimates, frames, {1: CUBE_MODEL}, targets, image_width=640, visib_gt_min=0.1)
+    assert old["targets_count"] == 2 and old["per_object"][1]["targets"] == 2
+    np.testing.assert_allclose(old["recalls"]["mssd"], [1 / 2] * 10)
+    assert old["AR_MSPD"] == pytest.approx(0.5) and toolkit["AR_MSPD"] == pytest.approx(2 / 3)
+
+
+def test_toolkit_rule_ranks_by_visibility_and_keeps_scene_gt_order_on_ties():
+    I = np.eye(3)
+    # Three cubes, visib 0.3, 0.8, 0.3; inst_count 2: the 0.8 one and the first 0.3 one (toolkit: a stable sort).
+    frame = Frame(1, 1, K, None, None, tuple(Gt(1, I, Z1 + x * DX, v) for x, v in ((0, 0.3), (0.3, 0.8), (0.6, 0.3))))
+    targets = [{"scene_id": 1, "im_id": 1, "obj_id": 1, "inst_count": 2}]
+    on = lambda x, score: Est(1, 1, 1, score, I, Z1 + x * DX)
+    assert evaluate_bop([on(0, 0.9), on(0.3, 0.8)], [frame], {1: CUBE_MODEL}, targets, image_width=640)["AR"] == 1.0
+    third = evaluate_bop([on(0.6, 0.9), on(0.3, 0.8)], [frame], {1: CUBE_MODEL}, targets, image_width=640)
+    assert third["AR"] == pytest.approx(0.5)  # the third cube is not valid: only the 0.8 one is found
 
 
 def test_evaluate_bop_bad_input():

@@ -7,8 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from ssd6d.data.bop import PoseEstimate, load_frames, write_results_csv
+from ssd6d.data.bop import Detection2D, PoseEstimate, load_frames, write_detections_json, write_results_csv
 from ssd6d.eval.report import evaluate_results
+
+PERFECT = {"F1": 1.0, "AP": 1.0, "IoU": 1.0, "VSS": 1.0, "ADD": 1.0, "ADD-S": 1.0}
 
 
 def estimates_from_gt(root, shift=lambda obj_id: 0.0, score=1.0):
@@ -18,11 +20,20 @@ def estimates_from_gt(root, shift=lambda obj_id: 0.0, score=1.0):
     ]
 
 
+def gt_detections(root, score=1.0):
+    """The right boxes: each GT instance's amodal box (scene_gt_info.json's bbox_obj), one per GT estimate."""
+    return [Detection2D(f.scene_id, f.im_id, g.obj_id, score, g.bbox_obj) for f in load_frames(root, "test")
+            for g in f.instances]
+
+
 def test_ground_truth_scores_perfectly(toy_dataset, tmp_path):
     write_results_csv(tmp_path / "gt.csv", estimates_from_gt(toy_dataset))
-    report = evaluate_results(toy_dataset, tmp_path / "gt.csv", tmp_path / "out", names={})
+    write_detections_json(tmp_path / "detections.json", gt_detections(toy_dataset))
+    report = evaluate_results(toy_dataset, tmp_path / "gt.csv", tmp_path / "out", names={},
+                              detections=tmp_path / "detections.json")
     for row in report["paper"].values():
-        assert row == {"F1": 1.0, "IoU": 1.0, "VSS": 1.0, "ADD": 1.0, "ADD-S": 1.0}
+        assert row == PERFECT
+    assert "network boxes of" in report["notes"][0]
     assert report["bop"]["AR_MSSD"] == 1.0 and report["bop"]["AR_MSPD"] == 1.0
     assert report["bop"]["vsd_computed"] and report["bop"]["AR_VSD"] == 1.0  # the synthetic split has depth
     for name in ("metrics.md", "paper_metrics.csv", "bop_metrics.csv", "metrics.json"):
@@ -76,8 +87,8 @@ def test_ground_truth_of_real_lmo_frames_scores_perfectly(lmo_dir, tmp_path):
                                             for f in frames for g in f.instances])
     report = evaluate_results(lmo_dir, tmp_path / "gt.csv", tmp_path / "out")
     assert set(report["paper"]) == {"ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"}
-    for row in report["paper"].values():
-        assert row == {"F1": 1.0, "IoU": 1.0, "VSS": 1.0, "ADD": 1.0, "ADD-S": 1.0}
+    for row in report["paper"].values():  # no detections file: pose IoU is not computed
+        assert row == PERFECT | {"IoU": None}
     assert report["bop"]["AR"] == 1.0
     assert report["bop"]["AR_VSD"] is None and not report["bop"]["vsd_computed"]  # LM-O slice: no depth
     assert "| **mean** | n/a | 100.0 | 100.0 | 100.0 |" in (tmp_path / "out" / "metrics.md").read_text()
@@ -85,10 +96,15 @@ def test_ground_truth_of_real_lmo_frames_scores_perfectly(lmo_dir, tmp_path):
 
 def test_evaluate_cli_prints_and_writes_the_report(toy_dataset, tmp_path):
     write_results_csv(tmp_path / "gt.csv", estimates_from_gt(toy_dataset))
+    write_detections_json(tmp_path / "detections.json", gt_detections(toy_dataset))
     out = subprocess.run(
         [sys.executable, "-m", "ssd6d.evaluate", f"dataset_root={toy_dataset}", f"results={tmp_path / 'gt.csv'}",
-         f"out_dir={tmp_path / 'report'}"], check=False, capture_output=True, text=True, timeout=300,
+         f"detections={tmp_path / 'detections.json'}", "targets=visib_fract", f"out_dir={tmp_path / 'report'}"],
+        check=False, capture_output=True, text=True, timeout=300,
     )
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "| **mean** | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |" in out.stdout
-    assert json.loads((tmp_path / "report" / "metrics.json").read_text())["bop"]["AR_MSSD"] == 1.0
+    assert "| **mean** | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |" in out.stdout
+    assert "visib_fract >= 0.1" in out.stdout
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert metrics["bop"]["AR_MSSD"] == 1.0 and metrics["bop"]["targets"] == "visib_fract"
+    assert metrics["paper_meta"]["detections"] == str(tmp_path / "detections.json")

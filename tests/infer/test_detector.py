@@ -8,7 +8,7 @@ import trimesh
 
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_results_csv
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import Detections, Detector, PoseDecoder
+from ssd6d.infer import DecoderConfig, Detections, Detector, PoseDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.ssd6d import SSD6D
@@ -37,11 +37,9 @@ def detector(objects, tmp_path_factory):
         objects,
         VIEWS,
         INPLANES,
+        DecoderConfig(score_threshold=0.0, top_k=5, cache_dir=str(tmp_path_factory.mktemp("tables"))),
         K_default=K,
         image_size=96,
-        cache_dir=tmp_path_factory.mktemp("tables"),
-        score_threshold=0.0,
-        top_k=5,
     )
 
 
@@ -62,7 +60,7 @@ def test_detect_shapes_and_equivalence_to_manual_decoding(detector):
 
 def test_threshold_one_gives_empty_detections(objects, detector):
     decoder = detector.decoder
-    decoder_none = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, score_threshold=1.0)
+    decoder_none = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=1.0))
     dets = decoder_none.decode(detector.model(torch.rand(1, 3, 96, 96)), K, (640, 480))
     (d,) = dets
     assert len(d) == 0
@@ -82,7 +80,7 @@ def test_boxes_are_scaled_back_to_the_original_image(detector):
         "inplanes": torch.tensor([1]),
     }
     outputs = oracle_outputs(decoder.priors, [gt], 2, len(VIEWS), len(INPLANES))
-    decoder_strict = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, score_threshold=0.5)
+    decoder_strict = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=0.5))
     (d,) = decoder_strict.decode(outputs, K, (640, 480))
     assert d.obj_ids.tolist() == [7]
     expected = torch.tensor([10 * 640 / 96, 20 * 480 / 96, 50 * 640 / 96, 80 * 480 / 96])
@@ -112,9 +110,9 @@ def test_pose_estimates_round_trip_through_bop_csv(detector, tmp_path):
 def test_bad_inputs(objects, detector):
     model = detector.model
     with pytest.raises(ValueError, match="model predicts"):
-        Detector(model, [3], objects, VIEWS, INPLANES, cache_dir=None)
+        Detector(model, [3], objects, VIEWS, INPLANES, DecoderConfig(cache_dir=None))
     with pytest.raises(ValueError, match="no object model"):
-        Detector(model, [3, 9], objects, VIEWS, INPLANES, cache_dir=None)
+        Detector(model, [3, 9], objects, VIEWS, INPLANES, DecoderConfig(cache_dir=None))
     with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
         detector.detect(torch.rand(3, 64, 64))
     with pytest.raises(ValueError, match="batch size"):
@@ -132,12 +130,13 @@ def test_bad_inputs(objects, detector):
 
 
 def test_off_axis_correction_is_on_by_default(detector):
-    """Networks are trained on ray-relative labels: the decoder and conf/detect.yaml correct by default."""
+    """Networks are trained on ray-relative labels: the decoder and conf/infer/ correct by default."""
     from pathlib import Path
 
     from omegaconf import OmegaConf
 
+    from ssd6d.configs import CONF_DIR
+
     assert detector.decoder.off_axis is True
     assert PoseDecoder(detector.decoder.priors, 96, [3, 7], detector.decoder.tables).off_axis is True
-    detect_yaml = Path(__file__).parents[2] / "conf" / "detect.yaml"
-    assert OmegaConf.load(detect_yaml).infer.off_axis is True
+    assert OmegaConf.load(Path(CONF_DIR) / "infer" / "default.yaml").off_axis is True

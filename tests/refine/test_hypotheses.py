@@ -7,14 +7,14 @@ import torch
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from ssd6d.geometry.rotation import nearest_rotation
 from ssd6d.refine.hypotheses import (
     apply_pose_update,
     check_hypotheses,
-    lift_to_model,
-    nearest_rotation,
-    render_hypotheses,
     contour_geometry,
     contour_mask,
+    lift_to_model,
+    render_hypotheses,
     sample_pixels,
 )
 from ssd6d.render.renderer import Renderer

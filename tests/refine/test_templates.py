@@ -10,11 +10,12 @@ import trimesh
 from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.refine import RefineConfig, TemplateConfig, Templates
 from ssd6d.refine.contour import project_model_points
 from ssd6d.render.renderer import Renderer
 
-CONF = Path(__file__).resolve().parents[2] / "conf" / "refine"
+CONF = Path(CONF_DIR) / "refine"
 SMALL = TemplateConfig(view_level=1, size=96, contour_points=100, surface_points=100)
 K = np.array([[300.0, 0.0, 80.3], [0.0, 300.0, 60.1], [0.0, 0.0, 1.0]])
 W, H = 160, 120

@@ -6,6 +6,7 @@ from torch import nn
 from ssd6d.data.bop import load_models
 from ssd6d.data.dataset import PoseLabeler, SyntheticSceneDataset
 from ssd6d.data.synth import SceneConfig, SceneGenerator
+from ssd6d.geometry.views import ViewConfig
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.checkpoint import build_ssd6d
 from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader
@@ -14,14 +15,14 @@ from ssd6d.training.loop import Trainer, TrainSettings
 from ssd6d.training.validation import validate
 
 S, STEPS = 96, 80
-VIEWS = dict(view_level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0)
+VIEWS = ViewConfig(level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0)
 
 
 def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path):
     models = load_models(lmo_dir, obj_ids=[1, 5])  # ape and can, neither symmetric
     config = SceneConfig(width=128, height=96, max_objects=2, distance_range=(0.3, 0.45), min_visib_pixels=20,
-                         hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0)
-    labeler = PoseLabeler(models, **VIEWS)  # 25 views x 5 in-plane bins
+                         views=VIEWS)
+    labeler = PoseLabeler(models, VIEWS)  # 25 views x 5 in-plane bins
     generator = SceneGenerator(models, config)
     scenes = SyntheticSceneDataset(generator, labeler, length=4, seed=0, image_size=S)
     samples = [scenes[i] for i in range(len(scenes))]
@@ -37,7 +38,7 @@ def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path):
                              progress=False)
     context = DistributedContext(0, 1, 0, torch.device("cpu"))
     meta = dict(obj_ids=labeler.obj_ids, image_size=S, K=generator.K.tolist(), width=128, height=96,
-                dataset_root=str(lmo_dir), **VIEWS)
+                dataset_root=str(lmo_dir), **VIEWS.to_meta())
     trainer = Trainer(model, SSD6DLoss(), optimizer, None, nn.Identity(), LoaderBatches(training_loader(samples, collate, 4)), None,
                       model.priors(S), context, tmp_path, architecture, meta, settings)
     trainer.fit()

@@ -11,9 +11,10 @@ import trimesh
 from hydra import compose, initialize_config_dir
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import object_model_from_mesh, write_models
 from ssd6d.model.checkpoint import read_checkpoint
-from ssd6d.train import CONF_DIR, train
+from ssd6d.train import train
 from ssd6d.training.loop import NonFiniteLossError, NonFiniteWeightsError, Trainer
 from training.test_loop import make_trainer
 from training.toy_bop import TINY_OVERRIDES
@@ -89,8 +90,8 @@ def test_resume_with_no_steps_left_stops_naming_both_numbers(adam_run, toy_root,
 def test_resume_with_other_inplane_bins_of_the_same_count_stops(adam_run, toy_root, tmp_path):
     # -60..60 every 30 degrees is 5 bins like the run's -30..30 every 15: the same heads, other meanings
     with pytest.raises(ValueError) as err:
-        train_run(tmp_path / "resumed", toy_root, "data.inplane_min_deg=-60", "data.inplane_max_deg=60",
-                  "data.inplane_step_deg=30", f"resume={adam_run}")
+        train_run(tmp_path / "resumed", toy_root, "views.inplane_min_deg=-60", "views.inplane_max_deg=60",
+                  "views.inplane_step_deg=30", f"resume={adam_run}")
     message = str(err.value)
     assert "meta.inplane_min_deg: -30 in the checkpoint, -60 configured" in message
     assert "meta.inplane_step_deg: 15 in the checkpoint, 30 configured" in message

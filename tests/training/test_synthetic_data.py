@@ -9,8 +9,8 @@ from ssd6d.data.synth import scaled_kinect_K
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches, LoaderBatches
 from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects
 
-TINY = dict(image_size=48, num_images=2, val_images=1, width=64, height=48, view_level=1, inplane_min_deg=-30.0,
-            inplane_max_deg=30.0, inplane_step_deg=15.0,
+TINY = dict(image_size=48, num_images=2, val_images=1, width=64, height=48, 
+            views=dict(level=1, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0),
             scene=dict(max_objects=2, distance_range=[0.3, 0.5], min_visib_pixels=10))
 
 

@@ -28,8 +28,8 @@ def write_toy_bop_root(root: Path) -> Path:
 
 # Overrides that make a training run tiny: 64 px renders of the toy objects, a few steps, no workers.
 TINY_OVERRIDES = [
-    "data.num_images=4", "data.val_images=2", "data.width=64", "data.height=48", "data.view_level=1",
-    "data.inplane_min_deg=-30", "data.inplane_max_deg=30", "data.inplane_step_deg=15",
+    "data.num_images=4", "data.val_images=2", "data.width=64", "data.height=48", "views.level=1",
+    "views.inplane_min_deg=-30", "views.inplane_max_deg=30", "views.inplane_step_deg=15",
     "data.scene.max_objects=2", "data.scene.distance_range=[0.3,0.5]", "data.scene.min_visib_pixels=10",
     "model.image_size=64", "augment=none", "train.batch_size=2", "train.num_workers=0", "train.steps=4",
     "train.log_every=1", "train.val_every=2", "train.checkpoint_every=2", "train.progress=false",

@@ -1,0 +1,120 @@
+"""The Python API: poses from your own program, without the command lines.
+
+    import ssd6d
+    detector = ssd6d.load_detector("lmo")               # a shipped name or a checkpoint path
+    poses = detector(image, K, refine="rgb")            # image: (H, W, 3) uint8 RGB, a path, or (3, H, W) [0, 1]
+    for pose in poses:
+        print(pose.name, pose.score, pose.box, pose.R, pose.t)   # t in metres, x_cam = R @ x_model + t
+    metrics = ssd6d.evaluate_results("results.csv", "/data/bop/lmo")  # any BOP results CSV
+
+Conventions as everywhere in ssd6d: metres, OpenCV camera, ``xyxy`` pixel boxes. With ``K=None`` the camera
+is the checkpoint's training K scaled to the image (as ``python -m ssd6d.detect intrinsics=null``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ssd6d.eval.report import evaluate_results as _evaluate_results
+from ssd6d.infer import DecoderConfig
+from ssd6d.io import read_rgb
+from ssd6d.pipeline import build_detector, detect_image, intrinsics_for, refine_templates
+from ssd6d.refine import RefineConfig, Templates
+
+
+@dataclass(frozen=True)
+class Pose:
+    """One detected object: ``obj_id`` and its ``name``, the detection ``score``, the network's ``box``
+    (x1, y1, x2, y2) pixels, and the best-verified pose ``R`` (3, 3), ``t`` (3,) metres."""
+
+    obj_id: int
+    name: str
+    score: float
+    box: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+
+class PoseDetector:
+    """A loaded checkpoint: call it on an image for its poses (``load_detector`` makes one)."""
+
+    def __init__(self, checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping | None = None,
+                 refine: RefineConfig | Mapping | str | None = None, device: str = "cpu", dataset_root=None):
+        self.detector, self.meta, self.models = build_detector(checkpoint, infer, dataset_root, device=device)
+        stored = self.meta["inference"].get("refine")  # what its test stage ran, when training stored it
+        self.refine = RefineConfig.of(refine if refine is not None else stored)
+        self.names: dict[int, str] = self.meta["names"]
+        self._templates: dict[RefineConfig, Templates | None] = {}
+
+    @property
+    def obj_ids(self) -> list[int]:
+        return list(self.meta["obj_ids"])
+
+    def templates(self, refine: RefineConfig) -> Templates | None:
+        """The view templates ``refine`` needs, built (or read from their cache) once per setting."""
+        key = RefineConfig.of(refine)
+        if key not in self._templates:
+            self._templates[key] = refine_templates(self.models, key)
+        return self._templates[key]
+
+    def __call__(self, image, K=None, refine: RefineConfig | Mapping | str | None = None,
+                 depth=None) -> list[Pose]:
+        """The poses in ``image`` (an (H, W, 3) uint8 RGB array, an image path, or a (3, H, W) float tensor in
+        [0, 1]) with intrinsics ``K`` (3, 3) (None: the checkpoint's, scaled to the image), best score first.
+        ``refine``: "none" | "rgb" | "rgbd" or a ``RefineConfig`` (None: the detector's); "rgbd" needs
+        ``depth`` (H, W) metres."""
+        rgb = as_rgb_uint8(image)
+        height, width = rgb.shape[:2]
+        if K is None:
+            K = intrinsics_for((width, height), np.asarray(self.meta["K"], float),
+                               (self.meta["width"], self.meta["height"]), "of the checkpoint", scale=True)
+        refine = self.refine if refine is None else RefineConfig.of(refine)
+        if refine.mode == "rgbd" and depth is None:
+            raise ValueError("refine='rgbd' needs depth=(H, W) metres")
+        depth = None if depth is None else torch.as_tensor(np.asarray(depth), dtype=torch.float64)
+        detections = detect_image(self.detector, rgb, np.asarray(K, float), refine, self.templates(refine), depth)
+        index = torch.arange(len(detections))
+        R, t = detections.pool_R[index, detections.best], detections.pool_t[index, detections.best]
+        return [Pose(int(i), self.names.get(int(i), str(int(i))), float(s), b.numpy(), r.numpy(), p.numpy())
+                for i, s, b, r, p in zip(detections.obj_ids, detections.scores, detections.boxes, R, t)]
+
+
+def as_rgb_uint8(image) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from an image path, such an array, or a (3, H, W) float tensor in [0, 1]."""
+    if isinstance(image, (str, Path)):
+        return read_rgb(image)
+    if isinstance(image, torch.Tensor):
+        if image.dim() != 3 or image.shape[0] != 3:
+            raise ValueError(f"an image tensor must be (3, H, W) in [0, 1], got {tuple(image.shape)}")
+        image = (image.detach().cpu().clamp(0, 1).permute(1, 2, 0) * 255).round().byte().numpy()
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"an image array must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+    return image
+
+
+def load_detector(checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping | None = None,
+                  refine: RefineConfig | Mapping | str | None = None, device: str = "cpu",
+                  dataset_root=None) -> PoseDetector:
+    """A ``PoseDetector`` of ``checkpoint``: a shipped name (``"lmo"``) or a ``.pt`` path. ``infer``: decoding
+    settings (``DecoderConfig`` or a partial mapping such as ``{"score_threshold": 0.3}``; None: those the
+    checkpoint was tested with, else the defaults). ``refine``: the default refinement of each call.
+    ``dataset_root``: a BOP dataset whose models/ replace the meshes stored in the checkpoint."""
+    return PoseDetector(checkpoint, infer, refine, device, dataset_root)
+
+
+def evaluate_results(results_csv, dataset_root, out_dir=None, **options) -> dict:
+    """The metrics dict of a BOP results CSV on a BOP dataset (``ssd6d.eval.report.evaluate_results``: keys
+    ``bop`` (AR and its recalls), ``paper`` (per-object F1, AP, pose IoU, VSS, ADD, ADD-S), ``markdown``, ...).
+    The report's files go to ``out_dir`` (None: a temporary folder, removed). ``options``: split,
+    models_subdir, names, detections (a BOP 2D-detections JSON: F1/AP from its boxes), targets."""
+    if out_dir is not None:
+        return _evaluate_results(dataset_root, results_csv, out_dir, **options)
+    with tempfile.TemporaryDirectory(prefix="ssd6d_eval_") as tmp:
+        return _evaluate_results(dataset_root, results_csv, tmp, **options)

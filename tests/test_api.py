@@ -1,0 +1,82 @@
+"""The Python API (``ssd6d.load_detector``, ``ssd6d.evaluate_results``) on the real LM-O frames shipped in the
+package, checked against the pipeline the command lines run and against the frames' ground truth."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+import ssd6d
+from ssd6d.assets import LMO_FRAMES_ROOT
+from ssd6d.data.bop import PoseEstimate, load_frames, write_results_csv
+from ssd6d.eval.pose import add
+from ssd6d.pipeline import detect_image
+
+INFER = {"score_threshold": 0.3, "top_k": 20}
+
+
+@pytest.fixture(scope="module")
+def detector(tmp_path_factory):
+    return ssd6d.load_detector("lmo", infer={**INFER, "cache_dir": str(tmp_path_factory.mktemp("tables"))})
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return load_frames(LMO_FRAMES_ROOT, "test")
+
+
+def test_poses_match_the_pipeline_and_find_objects(detector, frames):
+    frame = frames[0]
+    poses = detector(frame.rgb_path, frame.K, refine="none")
+    rgb = np.asarray(ssd6d.api.as_rgb_uint8(frame.rgb_path))
+    reference = detect_image(detector.detector, rgb, frame.K)
+    assert len(poses) == len(reference) > 0
+    assert [p.obj_id for p in poses] == reference.obj_ids.tolist()
+    assert all(p.name in {"ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"} for p in poses)
+    assert all(a.score >= b.score for a, b in itertools.pairwise(poses))
+    np.testing.assert_allclose(np.stack([p.box for p in poses]), reference.boxes.numpy())
+    for p in poses:
+        assert p.R.shape == (3, 3) and p.t.shape == (3,) and 0.2 < p.t[2] < 3.0  # metres, in front
+        np.testing.assert_allclose(p.R @ p.R.T, np.eye(3), atol=1e-5)
+    # the same image as an array and as a tensor gives the same poses
+    tensor = frame.read_rgb()
+    assert [p.obj_id for p in detector(tensor, frame.K, refine="none")] == [p.obj_id for p in poses]
+    # the pipeline finds some real objects: at least one pose within a diameter of its ground truth
+    models = detector.models
+    close = [float(add(torch.from_numpy(p.R), torch.from_numpy(p.t), torch.from_numpy(g.R), torch.from_numpy(g.t),
+                       torch.from_numpy(models[g.obj_id].mesh.vertices)))
+             < models[g.obj_id].diameter for p in poses for g in frame.instances if g.obj_id == p.obj_id]
+    assert any(close)
+
+
+def test_default_intrinsics_are_the_checkpoints_scaled(detector, frames):
+    """LM-O frames are 640 x 480 like the checkpoint's training camera: K=None is the same K."""
+    frame = frames[0]
+    assert np.allclose(np.asarray(detector.meta["K"]), frame.K, atol=0.5)
+    with_k = detector(frame.rgb_path, frame.K, refine="none")
+    without = detector(frame.rgb_path, refine="none")
+    assert [p.obj_id for p in without] == [p.obj_id for p in with_k]
+
+
+def test_evaluate_results_scores_the_api_poses(detector, frames, tmp_path):
+    estimates = [PoseEstimate(f.scene_id, f.im_id, p.obj_id, p.score, p.R, p.t, 1.0)
+                 for f in frames for p in detector(f.rgb_path, f.K, refine="none")]
+    write_results_csv(tmp_path / "results.csv", estimates)
+    metrics = ssd6d.evaluate_results(tmp_path / "results.csv", LMO_FRAMES_ROOT)
+    assert 0.0 < metrics["bop"]["AR"] < 1.0
+    # a wrong translation scores lower: the metric can fail
+    shifted = [PoseEstimate(e.scene_id, e.im_id, e.obj_id, e.score, e.R, e.t + 0.3, 1.0) for e in estimates]
+    write_results_csv(tmp_path / "shifted.csv", shifted)
+    assert ssd6d.evaluate_results(tmp_path / "shifted.csv", LMO_FRAMES_ROOT)["bop"]["AR"] < metrics["bop"]["AR"]
+
+
+def test_bad_inputs_are_named(detector):
+    with pytest.raises(ValueError, match=r"\(H, W, 3\) uint8"):
+        detector(np.zeros((4, 4), np.uint8))
+    with pytest.raises(ValueError, match="needs depth"):
+        detector(np.zeros((48, 64, 3), np.uint8), refine="rgbd")
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        ssd6d.nope  # noqa: B018
