@@ -20,7 +20,7 @@ rgb:                     # contour-to-edge alignment
   search_radius: [20, 8]
   min_magnitude: 0.02
   min_abs_cos: 0.95
-  robust_scale: [10.0, 2.0]
+  robust_scale: [12.0, 3.0]
   min_correspondences: 20
   prior_sigma: [0.3, 0.3, 0.3, 0.02, 0.02, 0.03]
 rgbd:                    # projective point-to-plane ICP

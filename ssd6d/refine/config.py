@@ -38,7 +38,7 @@ class RgbRefineConfig:
     search_radius: tuple[int, int] = (20, 8)
     min_magnitude: float = 0.02
     min_abs_cos: float = 0.95
-    robust_scale: tuple[float, float] = (10.0, 2.0)
+    robust_scale: tuple[float, float] = (12.0, 3.0)
     min_correspondences: int = 20
     prior_sigma: tuple[float, ...] | None = (0.3, 0.3, 0.3, 0.02, 0.02, 0.03)
 

@@ -36,15 +36,15 @@ def check_improvement(before, after, status, max_median: float):
 def test_refine_rgb_lowers_add_on_synthetic_scenes(make_scene, refine_templates, eval_models):
     # 5 scenes (one per object) x 4 perturbations of 5-15 deg and 1-3 cm, over background photos.
     check_improvement(
-        *refine_cases(make_scene, refine_templates, eval_models, seed=0, n_scenes=5, per_scene=4), max_median=0.0055
-    )  # measured 4.7 mm
+        *refine_cases(make_scene, refine_templates, eval_models, seed=0, n_scenes=5, per_scene=4), max_median=0.005
+    )  # measured 4.38 mm (robust scale 10 -> 2 px: 4.73)
 
 
 @pytest.mark.slow
 def test_refine_rgb_lowers_add_on_more_synthetic_scenes(make_scene, refine_templates, eval_models):
     check_improvement(
-        *refine_cases(make_scene, refine_templates, eval_models, seed=1, n_scenes=20, per_scene=4), max_median=0.0045
-    )  # measured 4.11 mm (rendered contours: 3.91)
+        *refine_cases(make_scene, refine_templates, eval_models, seed=1, n_scenes=20, per_scene=4), max_median=0.004
+    )  # measured 3.78 mm (robust scale 10 -> 2 px: 4.11; rendered contours: 3.91)
 
 
 def test_refine_rgb_keeps_the_true_pose(make_scene, refine_templates, eval_models):

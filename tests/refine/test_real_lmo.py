@@ -71,4 +71,4 @@ def test_real_lmo_refinement_figure(lmo_dir):
         models,
     )
     assert torch.isfinite(add_after).all()
-    assert after > before + 0.1 and after >= 0.45  # rendered contours: 0.253 -> 0.468 (seed 0)
+    assert after > before + 0.1 and after >= 0.45  # 0.253 -> 0.481 (seed 0; rendered contours: 0.468)
