@@ -58,10 +58,9 @@ class PoseDetector:
 
     def templates(self, refine: RefineConfig) -> Templates | None:
         """The view templates ``refine`` needs, built (or read from their cache) once per setting."""
-        key = RefineConfig.of(refine)
-        if key not in self._templates:
-            self._templates[key] = refine_templates(self.models, key)
-        return self._templates[key]
+        if refine not in self._templates:
+            self._templates[refine] = refine_templates(self.models, refine)
+        return self._templates[refine]
 
     def __call__(self, image, K=None, refine: RefineConfig | Mapping | str | None = None,
                  depth=None) -> list[Pose]:
@@ -79,10 +78,9 @@ class PoseDetector:
             raise ValueError("refine='rgbd' needs depth=(H, W) metres")
         depth = None if depth is None else torch.as_tensor(np.asarray(depth), dtype=torch.float64)
         detections = detect_image(self.detector, rgb, np.asarray(K, float), refine, self.templates(refine), depth)
-        index = torch.arange(len(detections))
-        R, t = detections.pool_R[index, detections.best], detections.pool_t[index, detections.best]
         return [Pose(int(i), self.names.get(int(i), str(int(i))), float(s), b.numpy(), r.numpy(), p.numpy())
-                for i, s, b, r, p in zip(detections.obj_ids, detections.scores, detections.boxes, R, t)]
+                for i, s, b, r, p in zip(detections.obj_ids, detections.scores, detections.boxes,
+                                         detections.best_R, detections.best_t)]
 
 
 def as_rgb_uint8(image) -> np.ndarray:

@@ -121,10 +121,10 @@ def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig
 def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Mapping | None, split: str = "test",
                     refine: RefineConfig | dict | str | None = None, names: dict[int, str] | None = None,
                     overlays: bool = True) -> dict:
-    """Detect (decoding as ``infer`` says, see ``build_detector``; refining as ``RefineConfig.of(refine)``) every frame of ``dataset_root/split`` with ``checkpoint``;
-    writes ``out_dir/results.csv``, ``out_dir/detections.json`` (the network's 2D boxes), ``out_dir/overlays/``
-    and the evaluation report ``out_dir/eval/``
-    (``ssd6d.eval.report``, whose dict it returns)."""
+    """Detect every frame of ``dataset_root/split`` with ``checkpoint`` (decoding as ``infer`` says, see
+    ``build_detector``; refining as ``RefineConfig.of(refine)``); writes ``out_dir/results.csv``,
+    ``out_dir/detections.json`` (the network's 2D boxes), ``out_dir/overlays/`` and the evaluation report
+    ``out_dir/eval/`` (``ssd6d.eval.report``, whose dict it returns)."""
     out_dir = Path(out_dir)
     # the split's own models/ when it has them; else (e.g. a root with models_eval/ only) the checkpoint's
     models_root = dataset_root if (Path(dataset_root) / "models").is_dir() else None

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
+from torchvision.ops import clip_boxes_to_image
 
 from ssd6d.data.bop import (
     MM_PER_M,
@@ -173,8 +174,7 @@ def _clipped_boxes(detections, width: int, height: int) -> torch.Tensor:
     if not detections:
         return torch.zeros((0, 4), dtype=torch.float64)
     boxes = torch.as_tensor(np.stack([d.box for d in detections]), dtype=torch.float64)
-    return torch.stack([boxes[:, 0].clamp(0, width), boxes[:, 1].clamp(0, height),
-                        boxes[:, 2].clamp(0, width), boxes[:, 3].clamp(0, height)], dim=1)
+    return clip_boxes_to_image(boxes, (height, width))
 
 
 def paper_records(estimates, frames, models, renderer, detections=None) -> dict[int, dict[str, np.ndarray]]:
