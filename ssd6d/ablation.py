@@ -41,7 +41,7 @@ from ssd6d.infer import DecoderConfig
 from ssd6d.pipeline import build_detector, detect_frames
 from ssd6d.refine import REFINE_MODES, RefineConfig
 
-POOL_SIZES = ((1, 1), (3, 3), (5, 5))
+POOL_SIZES = ((1, 1), (3, 3), (12, 3))  # the top-1 pose, the paper's pool, the default (conf/infer)
 METRICS = ("VSS", "ADD", "ADD-S", "F1")
 COLUMNS = ("views", "inplanes", "pool", "refine", *METRICS, "estimates", "seconds_per_image")
 ABLATION_DEFAULTS = {

@@ -2,7 +2,8 @@
 
 1. trains the small backbone on synthetic renders of the three LM-O models shipped in ``ssd6d/assets`` over
    scikit-image's photographs (``conf/exp/demo.yaml``, bounded by ``train.max_minutes``);
-2. renders held-out synthetic test scenes (another seed) as a BOP ``test`` split;
+2. renders held-out synthetic test scenes (another seed) as a BOP ``test`` split, at LM-O's camera size
+   (``demo.test_width`` x ``demo.test_height``, 640 x 480; training scenes are 160 x 120 for speed);
 3. detects, refines (RGB contours) and verifies every hypothesis pool, writing ``results.csv`` and overlays;
 4. evaluates (``ssd6d.eval.report``) and prints the metrics table;
 5. runs the shipped LM-O checkpoint (``checkpoint=lmo``, ``conf/exp/lmo_cpu.yaml``) on three real LM-O frames
@@ -55,8 +56,11 @@ def run_demo(overrides: list[str]) -> dict:
           f"({cfg.train.steps} steps, at most {cfg.train.max_minutes} min)")
     train(cfg, run_dir)
 
-    print(f"[2/5] rendering {cfg.demo.test_images} held-out test scenes")
-    data = instantiate(cfg.data, _convert_="all")
+    print(f"[2/5] rendering {cfg.demo.test_images} held-out test scenes "
+          f"({cfg.demo.test_width} x {cfg.demo.test_height})")
+    # the training data's scenes at the test camera's size: same intrinsics scaled, so the network sees the same
+    # objects, while the refinement aligns contours at every pixel of the camera
+    data = instantiate(cfg.data, width=cfg.demo.test_width, height=cfg.demo.test_height, _convert_="all")
     test_root = write_synthetic_dataset(run_dir / "test_data", data.generator, cfg.demo.test_images,
                                         seed=cfg.seed + TEST_SEED_OFFSET, split="test")
 

@@ -13,7 +13,9 @@ TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val
 def test_the_demo_defaults_fit_its_time_budget():
     cfg = demo_config([])
     assert cfg.train.max_minutes <= 15 and cfg.model.backbone == "efficientnet_lite0"
-    assert cfg.refine.mode == "rgb" and cfg.demo.real_frames.refine == "none" and cfg.demo.test_images > 0
+    assert cfg.refine.mode == "rgb" and cfg.demo.real_frames.refine == "rgb" and cfg.demo.test_images > 0
+    # test scenes at the camera's full size, the training scenes' camera scaled down
+    assert (cfg.demo.test_width, cfg.demo.test_height) == (640, 480) == (4 * cfg.data.width, 4 * cfg.data.height)
 
 
 def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
@@ -22,6 +24,8 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     assert any((tmp_path / "tensorboard").iterdir())
     frames = load_frames(tmp_path / "test_data", "test")
     assert len(frames) == 2
+    assert frames[0].read_rgb().shape == (3, 480, 640)
+    assert frames[0].K[0, 0] > 500  # LM-O's fx (572) at 640 wide, not the 143 of the 160-wide training scenes
     overlays = sorted(p.name for p in (tmp_path / "overlays").glob("*.png"))
     assert overlays == [f"{f.scene_id:06d}_{f.im_id:06d}.png" for f in frames]
     estimates = read_results_csv(tmp_path / "results.csv")

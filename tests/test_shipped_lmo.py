@@ -1,7 +1,8 @@
 """The shipped LM-O checkpoint (``checkpoint=lmo``, trained by ``+exp=lmo_cpu`` on renders only) on the 20 real
-frames of the LM-O slice (SSD6D_LMO_DIR), network poses (refine=none: a minute, where RGB refinement takes
-half an hour on two cores) scored by BOP'19 rules: floors a little under what it scored when it was shipped
-(docs/lmo_cpu.md), so a change that loses real-photo accuracy in detection or decoding fails here."""
+frames of the LM-O slice (SSD6D_LMO_DIR), network poses (refine=none, a minute) and refined ones (refine=rgb
+with the default 12 x 3 pools, about 2.5 min with the templates' first build) scored by BOP'19 rules: floors a
+little under what it scored (docs/lmo_cpu.md), so a change that loses real-photo accuracy in detection,
+decoding, refinement or verification fails here."""
 
 import numpy as np
 import pytest
@@ -9,8 +10,10 @@ import pytest
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d import pipeline
 
-# docs/lmo_cpu.md: the shipped file scored F1 0.332, AR_MSPD 0.070, AR_MSSD 0.016 on the slice (refine=none)
-FLOORS = {"F1": 0.30, "AR_MSPD": 0.055, "AR_MSSD": 0.010}
+# docs/lmo_cpu.md: the shipped file scored F1 0.342, AR_MSPD 0.070, AR_MSSD 0.016 on the slice (refine=none)
+# and F1 0.342, AR_MSPD 0.131, AR_MSSD 0.048 with refine=rgb
+FLOORS = {"none": {"F1": 0.30, "AR_MSPD": 0.055, "AR_MSSD": 0.010},
+          "rgb": {"F1": 0.30, "AR_MSPD": 0.11, "AR_MSSD": 0.035}}
 INFER = {"score_threshold": 0.3, "top_k": 20, "off_axis": True}
 
 
@@ -24,10 +27,11 @@ def test_shipped_checkpoint_is_self_contained_and_small():
 
 
 @pytest.mark.slow
-def test_shipped_checkpoint_on_the_real_frames(lmo_dir, tmp_path):
-    report = pipeline.test_checkpoint("lmo", lmo_dir, tmp_path, INFER, "test", "none", overlays=False)
+@pytest.mark.parametrize("refine", sorted(FLOORS))
+def test_shipped_checkpoint_on_the_real_frames(lmo_dir, tmp_path, refine):
+    report = pipeline.test_checkpoint("lmo", lmo_dir, tmp_path, INFER, "test", refine, overlays=False)
     f1 = np.mean([row["F1"] for row in report["paper"].values()])
     scores = {"F1": f1, "AR_MSPD": report["bop"]["AR_MSPD"], "AR_MSSD": report["bop"]["AR_MSSD"]}
     print(scores)
-    for name, floor in FLOORS.items():
+    for name, floor in FLOORS[refine].items():
         assert scores[name] >= floor, f"{name} {scores[name]:.3f} below its floor {floor}"

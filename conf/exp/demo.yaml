@@ -66,8 +66,11 @@ infer:                   # both tests' decoding (conf/infer/)
 demo:                    # python -m ssd6d.demo (make demo): train, then test on held-out synthetic scenes
   run_dir: null          # null = runs/demo/<time>
   test_images: 24        # detected (the infer group), refined and verified as the refine group says (rgb)
+  test_width: 640        # their render size: LM-O's Kinect (data.width x data.height, 160 x 120, is the same
+  test_height: 480       # camera scaled down, for fast training): the network input is the same, the
+                         # refinement sees 4x the pixels
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
-    refine: none         # the refine group's mode for these frames. rgb: ~2 s a frame (+ ~80 s once to build
-                         # the 8 objects' templates), and on the 20 real frames it scores the same as none
+    refine: rgb          # the refine group's mode for these frames: ~3 s a frame (+ ~80 s once to build the 8
+                         # objects' templates); on the 20 real frames AR_MSPD 0.13 against 0.07 with none
                          # (decoded as the infer group says, like the synthetic test scenes)

@@ -5,7 +5,8 @@ score_threshold: 0.5     # one value or one per class (in the checkpoint's obj_i
 nms_iou: 0.45            # per-class NMS
 top_k: 100               # detections kept per image
 pre_nms_top_k: 1000      # boxes NMS sees per image
-top_views: 3             # each detection's pool: top views x top in-plane bins (the paper's 3 x 3)
+top_views: 12            # each detection's pool: top views x top in-plane bins (the paper's: 3 x 3); refinement
+                         # and verification pick among them, so a larger pool pays when refining
 top_inplanes: 3
 off_axis: true           # networks are trained on ray-relative labels; false only for old
                          # checkpoints trained on on-axis labels
