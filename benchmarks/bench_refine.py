@@ -1,10 +1,10 @@
-"""Refinement and verification of the 72 hypotheses of one LM-O frame, against the network forward.
+"""Refinement and verification of the hypothesis pools of one LM-O frame, against the network forward.
 
     PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_refine.py [--lmo-dir $SSD6D_LMO_DIR] [--repeats 3]
 
-The frame, the 8 detections and their 3 x 3 pools are ``bench_e2e.py``'s (oracle outputs of the ground truth
-through the real decoder and pool, LM-O scene 2 image 3, 640 x 480); depth is the ground-truth render (the
-LM-O slice has none). One torch thread. Every figure is printed with its ratio to the network forward
+The frame, the 8 detections and their pools (conf/infer's size, 12 x 3) are ``bench_e2e.py``'s (oracle
+outputs of the ground truth through the real decoder and pool, LM-O scene 2 image 3, 640 x 480); depth is
+the ground-truth render (the LM-O slice has none). One torch thread. Every figure is printed with its ratio to the network forward
 (mobilenetv3_small_100 at 160 with LM-O heads: backbone + heads) measured in the same run.
 Rows: the view templates of the 8 objects (built into an empty cache, then read back), and per mode the
 refinement alone, the verification alone, and ``refine_and_select`` (refinement, verification of the refined
