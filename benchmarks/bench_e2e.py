@@ -6,9 +6,9 @@ achieved FLOP/s; and the network's prediction time against the number of objects
 
 Stages (the path of ``ssd6d.detect``): backbone and heads forward (random weights) of the image resized to
 S x S; decoding (threshold + per-class NMS + top-k) and the hypothesis pool (conf/infer's top views x top
-in-plane bins; box -> translation with 3 box-fit iterations) of oracle outputs for the frame's ground truth (``ssd6d.infer.oracle``: as many
-detections as annotated instances, as a trained network would give). The refinement and verification of
-those pools: ``benchmarks/bench_refine.py``. Heads are sized for LM-O: 8 classes, 337 views (level 3 hemisphere), 19 in-plane bins.
+in-plane bins; box -> translation with 3 box-fit iterations) of oracle outputs for the frame's ground truth
+(``ssd6d.infer.oracle``: as many detections as annotated instances, as a trained network would give). The
+refinement and verification of those pools: ``benchmarks/bench_refine.py``. Heads are sized for LM-O: 8 classes, 337 views (level 3 hemisphere), 19 in-plane bins.
 
 Time: the best of the repeats after one warm-up run (the least disturbed run; the CPU may be shared).
 Memory: CPU: peak resident set size of the process during the stage's runs (sampled every millisecond) and
@@ -219,7 +219,8 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
             f"{flops_heads / 1e9:.2f} GFLOP, {model.num_default_boxes(size)} default boxes",
         ),
         row("decode + NMS", t_decode, m_decode, f"{len(kept.scores)} detections"),
-        row(f"pool {decoder.top_views} x {decoder.top_inplanes}", t_pool, m_pool, f"{pools.R.shape[0] * pools.R.shape[1]} hypotheses"),
+        row(f"pool {decoder.top_views} x {decoder.top_inplanes}", t_pool, m_pool,
+            f"{pools.R.shape[0] * pools.R.shape[1]} hypotheses"),
     ]
     return rows, t_backbone, flops_backbone, maps, model, (pools, kept)
 

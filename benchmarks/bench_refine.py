@@ -4,8 +4,9 @@
 
 The frame, the 8 detections and their pools (conf/infer's size, 12 x 3) are ``bench_e2e.py``'s (oracle
 outputs of the ground truth through the real decoder and pool, LM-O scene 2 image 3, 640 x 480); depth is
-the ground-truth render (the LM-O slice has none). One torch thread. Every figure is printed with its ratio to the network forward
-(mobilenetv3_small_100 at 160 with LM-O heads: backbone + heads) measured in the same run.
+the ground-truth render (the LM-O slice has none). One torch thread. Every figure is printed with its ratio
+to the network forward (mobilenetv3_small_100 at 160 with LM-O heads: backbone + heads) measured in the same
+run.
 Rows: the view templates of the 8 objects (built into an empty cache, then read back), and per mode the
 refinement alone, the verification alone, and ``refine_and_select`` (refinement, verification of the refined
 and the input poses, selection: what ``python -m ssd6d.detect refine=...`` runs per image).

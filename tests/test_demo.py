@@ -1,7 +1,10 @@
 """A short version of the demo path (make demo): train a few steps, test on held-out scenes, evaluate."""
 
+import numpy as np
+
 from ssd6d.data.bop import load_frames, read_results_csv
 from ssd6d.demo import DEMO_NAMES, demo_config, run_demo
+from ssd6d.model.checkpoint import read_checkpoint
 
 TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val_every=4", "train.log_every=2",
         "train.checkpoint_every=2", "train.progress=false", "data.val_images=2", "data.compose.crop_size=48",
@@ -25,7 +28,9 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     frames = load_frames(tmp_path / "test_data", "test")
     assert len(frames) == 2
     assert frames[0].read_rgb().shape == (3, 480, 640)
-    assert frames[0].K[0, 0] > 500  # LM-O's fx (572) at 640 wide, not the 143 of the 160-wide training scenes
+    # the test camera is the training camera (the checkpoint's K, 160 x 120) scaled 4x: the network sees the same
+    trained_K = np.asarray(read_checkpoint(tmp_path / "checkpoints" / "best.pt")["meta"]["K"])
+    np.testing.assert_allclose(frames[0].K, trained_K * np.array([[4.0], [4.0], [1.0]]), rtol=1e-4)
     overlays = sorted(p.name for p in (tmp_path / "overlays").glob("*.png"))
     assert overlays == [f"{f.scene_id:06d}_{f.im_id:06d}.png" for f in frames]
     estimates = read_results_csv(tmp_path / "results.csv")

@@ -37,7 +37,8 @@ def detector(objects, tmp_path_factory):
         objects,
         VIEWS,
         INPLANES,
-        DecoderConfig(score_threshold=0.0, top_k=5, top_views=3, cache_dir=str(tmp_path_factory.mktemp("tables"))),
+        DecoderConfig(score_threshold=0.0, top_k=5, top_views=3,  # the paper's 3 x 3 pools: 9 hypotheses
+                      cache_dir=str(tmp_path_factory.mktemp("tables"))),
         K_default=K,
         image_size=96,
     )
@@ -60,7 +61,8 @@ def test_detect_shapes_and_equivalence_to_manual_decoding(detector):
 
 def test_threshold_one_gives_empty_detections(objects, detector):
     decoder = detector.decoder
-    decoder_none = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=1.0, top_views=3))
+    decoder_none = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables,
+                               config=DecoderConfig(score_threshold=1.0, top_views=3))
     dets = decoder_none.decode(detector.model(torch.rand(1, 3, 96, 96)), K, (640, 480))
     (d,) = dets
     assert len(d) == 0
