@@ -60,7 +60,7 @@ def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dat
     views = ViewConfig.from_meta(meta)
     decoder = DecoderConfig.of(stored.get("decoder") if infer is None else infer)
     detector = Detector(model, meta["obj_ids"], models, views.views(), views.inplanes(), decoder,
-                        image_size=meta["image_size"])
+                        image_size=meta["image_size"], tiles=meta.get("tiles", 1))
     return detector, meta, models
 
 

@@ -11,6 +11,8 @@ workers: 0               # render processes for pre-generation
 background_dir: null     # a folder of photos (MS COCO in the paper); null = scikit-image's photographs
 width: 640               # render size (LM-O's Kinect, its intrinsics scaled), then resized to image_size
 height: 480
+tiles: 1                 # n > 1: render only the centre tile of that camera's n x n grid (ssd6d.infer.tiles):
+                         # objects fill more of the network input; detection cuts test images into the same tiles
 views: ${views}          # the (view, in-plane) classes: the views group (conf/views/)
 scene:                   # further ssd6d.data.synth.SceneConfig fields
   min_objects: 1

@@ -3,7 +3,7 @@
 #   python -m ssd6d.train +exp=lmo_cpu data.root=/path/to/bop/lmo
 # (the models/ of any BOP LM-O copy; no real image is used for training or to choose the checkpoint:
 # best.pt is chosen on held-out synthetic renders). ImageNet EfficientNet-Lite0, frozen, with two-layer
-# heads, at 256 px; batches composed from a level-2 view bank under randomized lights and materials, over
+# heads, at 256 px, on 320 x 240 tiles of the camera; batches composed from a level-2 view bank under randomized lights and materials, over
 # randomized backgrounds with distractors (conf/data/composed.yaml). Resumable: resume=<run dir>.
 # docs/lmo_cpu.md: the shipped checkpoint (ssd6d/assets/checkpoints/lmo.pt), its curves and real-frame scores.
 defaults:
@@ -18,8 +18,10 @@ data:
   root: ???
   obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]   # ape, can, cat, driller, duck, eggbox, glue, holepuncher
   val_images: 64
-  width: 640              # LM-O's Kinect (the dataset's camera.json K), resized to 256 x 256
+  width: 640              # LM-O's Kinect (the dataset's camera.json K) ...
   height: 480
+  tiles: 3                # ... of which the centre 320 x 240 tile of a 3 x 3 grid is rendered, resized to 256 x 256:
+                          # objects twice the size in the network input; detection tiles test images the same way
   scene:
     min_objects: 2
     max_objects: 6        # LM-O scenes are cluttered
@@ -36,7 +38,7 @@ model:
   image_size: 256
   trainable_stages: 0
   head_channels: 128
-  scales: [0.06, 0.12, 0.2, 0.3, 0.45, 0.65, 0.85]   # LM-O objects are 15-70 px at 256: smaller first boxes
+  scales: null            # SSD's 0.1..0.9: LM-O objects are 30-140 px of a 256 px tile
 
 torch_threads: 1
 

@@ -27,6 +27,7 @@ from ssd6d.infer.decode import class_thresholds, decode_detections
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.pool import hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
+from ssd6d.infer.tiles import merge_tiles, tile_intrinsics, tile_windows
 from ssd6d.model.ssd6d import SSD6D
 
 OUTPUT_KEYS = ("cls_logits", "view_logits", "inplane_logits", "box_offsets")
@@ -188,6 +189,8 @@ class Detector:
         config: the decoding settings (``DecoderConfig``, conf/infer/).
         K_default: (3, 3) intrinsics used when ``detect`` gets none (they must belong to the images' size).
         image_size: network input S (default: the backbone's).
+        tiles: n > 1 detects on an n x n grid of overlapping tiles of each image (``ssd6d.infer.tiles``), for a
+            network trained on such tiles of the camera (its checkpoint's meta ``tiles``); 1 = whole images.
     """
 
     def __init__(
@@ -200,14 +203,17 @@ class Detector:
         config: DecoderConfig = DecoderConfig(),
         K_default: Tensor | None = None,
         image_size: int | None = None,
+        tiles: int = 1,
     ):
+        if tiles < 1:
+            raise ValueError(f"need tiles >= 1, got {tiles}")
         counts = (len(obj_ids), len(views), len(inplanes))
         if counts != (model.num_classes, model.num_views, model.num_inplanes):
             raise ValueError(
                 f"model predicts (classes, views, in-planes) = {(model.num_classes, model.num_views, model.num_inplanes)},"
                 f" but got {counts} object ids, views and in-plane angles"
             )
-        self.model = model.eval()
+        self.model, self.tiles = model.eval(), int(tiles)
         self.image_size = int(image_size or model.default_image_size)
         self.K_default = (
             None if K_default is None else check_intrinsics(torch.as_tensor(K_default, dtype=torch.float32))
@@ -224,7 +230,8 @@ class Detector:
 
     @torch.no_grad()
     def detect(self, images: Tensor, K: Tensor | None = None) -> list[Detections]:
-        """Detections of images (B, 3, H, W) in [0, 1] with intrinsics K (B, 3, 3) or (3, 3) (default K_default)."""
+        """Detections of images (B, 3, H, W) in [0, 1] with intrinsics K (B, 3, 3) or (3, 3) (default K_default):
+        of the whole images, or of their ``tiles`` x ``tiles`` tiles, merged (``ssd6d.infer.tiles``)."""
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"images must have shape (B, 3, H, W), got {tuple(images.shape)}")
         if K is None:
@@ -232,10 +239,23 @@ class Detector:
                 raise ValueError("detect needs K: no intrinsics given and the Detector has no K_default")
             K = self.K_default
         height, width = images.shape[-2:]
-        S = self.image_size
         device = next(self.model.parameters()).device
-        resized = F.interpolate(
-            images.to(device), size=(S, S), mode="bilinear", antialias=True, align_corners=False
-        )
-        outputs = self.model(resized)
-        return self.decoder.decode(outputs, K.to(device), (width, height))
+        images, K = images.to(device), K.to(device)
+        n = self.tiles
+        if n == 1:
+            return self.decoder.decode(self.model(self.network_input(images)), K, (width, height))
+        K = check_intrinsics(K.float())
+        if len(K) not in (1, len(images)):
+            raise ValueError(f"K has batch size {len(K)}, expected 1 or {len(images)}")
+        K = K.expand(len(images), 3, 3)
+        windows = tile_windows(width, height, n)  # (T, 4)
+        (x0, y0, x1, y1), T = windows[0].tolist(), len(windows)  # all tiles have the first one's size
+        crops = torch.stack([images[..., b:b + y1 - y0, a:a + x1 - x0] for a, b in windows[:, :2].tolist()], 1)
+        outputs = self.model(self.network_input(crops.flatten(0, 1)))
+        tiles = self.decoder.decode(outputs, tile_intrinsics(K, windows).flatten(0, 1), (x1 - x0, y1 - y0))
+        return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), self.decoder.nms_iou,
+                            self.decoder.top_k) for i in range(len(images))]
+
+    def network_input(self, images: Tensor) -> Tensor:
+        S = self.image_size
+        return F.interpolate(images, size=(S, S), mode="bilinear", antialias=True, align_corners=False)

@@ -29,8 +29,9 @@ from ssd6d.data.backgrounds import BackgroundPool, background_tensor
 from ssd6d.data.bop import load_models, load_models_info
 from ssd6d.data.compose import CompositionConfig, SceneComposer
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset
-from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+from ssd6d.data.synth import SceneConfig, SceneGenerator, scaled_kinect_K, write_synthetic_dataset
 from ssd6d.geometry.views import ViewConfig
+from ssd6d.infer.tiles import tile_windows
 from ssd6d.render.view_bank import ViewBank, ViewBankConfig, load_or_render_view_bank
 from ssd6d.training.batches import (
     CollateWithTargets,
@@ -69,6 +70,15 @@ _BANK_AND_RUNTIME_KEYS = {"bank_view_level", "bank_distances", "crop_size", "num
                           "material_jitter", "cache_dir", "workers", "max_backgrounds", "prefetch"}
 
 
+def centre_tile_camera(K: np.ndarray, width: int, height: int, tiles: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """The intrinsics and (width, height) of the centre tile of a camera's ``tiles`` x ``tiles`` grid
+    (``ssd6d.infer.tiles.tile_windows``; for an even n, the tile nearest the centre): K with its principal
+    point moved to the tile's corner; the camera itself for ``tiles`` = 1."""
+    windows = tile_windows(width, height, tiles)
+    x0, y0, x1, y1 = windows[len(windows) // 2].tolist()
+    return K - np.array([[0, 0, x0], [0, 0, y0], [0, 0, 0]], float), (x1 - x0, y1 - y0)
+
+
 class SyntheticTrainingData:
     """Synthetic scenes of the models of BOP dataset ``root``.
 
@@ -82,6 +92,9 @@ class SyntheticTrainingData:
         folder: None renders online; a path writes (or completes) a BOP dataset there and reads it.
         workers: render processes when pre-generating ``folder``.
         background_dir: folder of background photos (None = scikit-image's photographs).
+        tiles: n > 1 renders only the centre tile of the ``width`` x ``height`` camera's n x n grid
+            (``ssd6d.infer.tiles``): the same focal lengths on a crop, so objects fill more of the network
+            input; detection then cuts test images into the same tiles (the checkpoint's meta ``tiles``).
         views: the view sphere and in-plane bins of the labels and the pose sampling (``ViewConfig``, or
             a ``conf/views`` mapping).
         scene: further ``SceneConfig`` fields (min_objects, max_objects, distance_range, ...).
@@ -105,6 +118,7 @@ class SyntheticTrainingData:
         background_dir: str | Path | None = None,
         width: int = 640,
         height: int = 480,
+        tiles: int = 1,
         views: ViewConfig | dict | None = None,
         scene: dict | None = None,
         compose: dict | None = None,
@@ -120,15 +134,16 @@ class SyntheticTrainingData:
         if "distance_range" in scene:
             scene["distance_range"] = tuple(scene["distance_range"])
         views = ViewConfig.of(views)
-        config = SceneConfig(width=width, height=height, views=views, **scene)
+        K, render_size = centre_tile_camera(scaled_kinect_K(width, height), width, height, tiles)
+        config = SceneConfig(width=render_size[0], height=render_size[1], views=views, **scene)
         models = load_models(self.root, obj_ids=self.obj_ids)
         self.models, self.scene_config, self.background_dir = models, config, background_dir
         self.compose = dict(compose) if compose is not None else None
         self._bank: ViewBank | None = None
         self.labeler = PoseLabeler(models, views)
-        self.generator = SceneGenerator(models, config, BackgroundPool(background_dir))
+        self.generator = SceneGenerator(models, config, BackgroundPool(background_dir), K=K)
         self.meta = {
-            "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size, "K": self.generator.K.tolist(), "width": width, "height": height, "dataset_root": str(self.root),
+            "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size, "K": scaled_kinect_K(width, height).tolist(), "width": width, "height": height, "tiles": tiles, "dataset_root": str(self.root),
         }
 
     def prepare(self) -> None:

@@ -69,3 +69,15 @@ def test_composed_batches_by_default_config_and_loader_batches_otherwise(toy_roo
     np.testing.assert_allclose(composed.composer().K.numpy(), expected)
     online = SyntheticTrainingData(toy_root, **TINY)
     assert isinstance(online.train_batches(CollateWithTargets(priors), batch_size=2), LoaderBatches)
+
+
+def test_tiles_render_the_centre_tile_of_the_camera_and_meta_keeps_the_camera(toy_root):
+    data = SyntheticTrainingData(toy_root, obj_ids=[7], **dict(TINY, width=128, height=96), tiles=3)
+    assert (data.meta["width"], data.meta["height"], data.meta["tiles"]) == (128, 96, 3)
+    np.testing.assert_allclose(data.meta["K"], scaled_kinect_K(128, 96))  # what detection scales and tiles
+    # the centre tile of the 3 x 3 grid, (32, 24)-(96, 72): the camera's focal lengths, its principal point moved
+    expected = scaled_kinect_K(128, 96) - np.array([[0, 0, 32], [0, 0, 24], [0, 0, 0]])
+    np.testing.assert_allclose(data.generator.K, expected)
+    scene = data.generator.generate(0, 0)
+    assert scene.rgb.shape == (48, 64, 3)
+    assert SyntheticTrainingData(toy_root, obj_ids=[7], **TINY).meta["tiles"] == 1
