@@ -132,3 +132,21 @@ def test_an_old_checkpoint_reads_its_models_from_a_dataset(setup, lmo_dir, tmp_p
     estimates = read_results_csv(run(setup, tmp_path, old, f"dataset_root={lmo_dir}",
                                      "infer.score_threshold=0.0", "infer.top_k=1", "overlays=false"))
     assert len(estimates) == 2 and all(e.obj_id in OBJ_IDS for e in estimates)
+
+
+def test_a_checkpoint_trained_on_tiles_detects_on_tiles(setup, tmp_path):
+    """meta ``tiles`` (``data.tiles`` of its training) makes detection cut each image into that grid."""
+    folder, checkpoint, images = setup
+    payload = read_checkpoint(checkpoint)
+    tiled = tmp_path / "tiled.pt"
+    torch.save(dict(payload, meta=dict(payload["meta"], tiles=3)), tiled)
+    infer = {"score_threshold": 0.0, "top_k": 4, "cache_dir": str(folder / "cache")}
+    (whole, _, _), (tiles, meta, _) = build_detector(checkpoint, infer), build_detector(tiled, infer)
+    assert (whole.tiles, tiles.tiles, meta["tiles"]) == (1, 3, 3)
+    rgb = cv2.cvtColor(cv2.imread(str(images / FRAMES[0])), cv2.COLOR_BGR2RGB)
+    a, b = detect_image(whole, rgb, np.array(LMO_K)), detect_image(tiles, rgb, np.array(LMO_K))
+    assert len(a) == len(b) == 4 and not torch.allclose(a.boxes, b.boxes)
+    assert (b.boxes[:, 2] - b.boxes[:, 0]).max() < (a.boxes[:, 2] - a.boxes[:, 0]).max()  # tile-sized boxes
+    estimates = read_results_csv(run(setup, tmp_path / "out", tiled, "infer.score_threshold=0.0", "infer.top_k=2",
+                                     "overlays=false"))
+    assert len(estimates) == 4 and all(e.t[2] > 0 for e in estimates)
