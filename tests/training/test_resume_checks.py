@@ -129,6 +129,16 @@ def test_a_checkpoint_without_data_settings_resumes_unchecked(adam_run, toy_root
     assert read_checkpoint(resumed / "checkpoints" / "last.pt")["step"] == 4
 
 
+def test_a_checkpoint_from_before_tiles_resumes_as_whole_images_and_tiles_must_match(adam_run, toy_root, tmp_path):
+    payload = read_checkpoint(adam_run / "checkpoints" / "last.pt")
+    del payload["meta"]["tiles"], payload["extra"]["data"]["tiles"]  # as files written before data.tiles
+    torch.save(payload, tmp_path / "old.pt")
+    resumed = train_run(tmp_path / "resumed", toy_root, f"resume={tmp_path / 'old.pt'}")
+    assert read_checkpoint(resumed / "checkpoints" / "last.pt")["step"] == 4
+    with pytest.raises(ValueError, match=r"meta\.tiles: 1 in the checkpoint, 3 configured"):
+        train_run(tmp_path / "tiled", toy_root, "data.tiles=3", f"resume={tmp_path / 'old.pt'}")
+
+
 def test_divergence_keeps_last_pt_from_before_it_and_it_resumes(tmp_path, monkeypatch, capsys):
     trainer = make_trainer(tmp_path / "diverged", steps=8, checkpoint_every=1, val_every=100)
     before = {}
