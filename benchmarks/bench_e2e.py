@@ -169,9 +169,9 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
             oracle["box_offsets"],
             on["priors"],
             on["threshold"],
-            decoder.nms_iou,
-            decoder.top_k,
-            decoder.pre_nms_top_k,
+            decoder.config.nms_iou,
+            decoder.config.top_k,
+            decoder.config.pre_nms_top_k,
             decoder.variances,
         )
 
@@ -188,11 +188,11 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
             pool_args["centre_offset"],
             pool_args["view_masks"],
             pool_args["points"],
-            decoder.box_fit_iterations,
-            decoder.top_views,
-            decoder.top_inplanes,
+            decoder.config.box_fit_iterations,
+            decoder.config.top_views,
+            decoder.config.top_inplanes,
             decoder.z_ref,
-            decoder.off_axis,
+            decoder.config.off_axis,
         )
 
     with torch.no_grad():
@@ -219,7 +219,7 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
             f"{flops_heads / 1e9:.2f} GFLOP, {model.num_default_boxes(size)} default boxes",
         ),
         row("decode + NMS", t_decode, m_decode, f"{len(kept.scores)} detections"),
-        row(f"pool {decoder.top_views} x {decoder.top_inplanes}", t_pool, m_pool,
+        row(f"pool {decoder.config.top_views} x {decoder.config.top_inplanes}", t_pool, m_pool,
             f"{pools.R.shape[0] * pools.R.shape[1]} hypotheses"),
     ]
     return rows, t_backbone, flops_backbone, maps, model, (pools, kept)

@@ -96,10 +96,7 @@ class PoseDecoder:
         longest = max(len(h) for h in hulls)
         self.points = torch.stack([torch.cat([h, h[:1].expand(longest - len(h), 3)]) for h in hulls])
         self.config, self.variances = config, variances
-        self.box_fit_iterations, self.off_axis = config.box_fit_iterations, config.off_axis
-        self.score_threshold = class_thresholds(config.score_threshold, len(obj_ids))
-        self.nms_iou, self.top_k, self.pre_nms_top_k = config.nms_iou, config.top_k, config.pre_nms_top_k
-        self.top_views, self.top_inplanes = config.top_views, config.top_inplanes
+        self.score_threshold = class_thresholds(config.score_threshold, len(obj_ids))  # (C,)
 
     @classmethod
     def from_models(
@@ -126,7 +123,7 @@ class PoseDecoder:
 
     @property
     def pool_size(self) -> int:
-        return min(self.top_views, len(self.views)) * min(self.top_inplanes, len(self.inplanes))
+        return min(self.config.top_views, len(self.views)) * min(self.config.top_inplanes, len(self.inplanes))
 
     def decode(
         self, outputs: Mapping[str, Tensor], K: Tensor, image_size: tuple[int, int]
@@ -148,9 +145,9 @@ class PoseDecoder:
             outputs["box_offsets"],
             self.priors,
             self.score_threshold,
-            self.nms_iou,
-            self.top_k,
-            self.pre_nms_top_k,
+            self.config.nms_iou,
+            self.config.top_k,
+            self.config.pre_nms_top_k,
             self.variances,
         )
         width, height = image_size
@@ -167,11 +164,11 @@ class PoseDecoder:
             self.centre_offset,
             self.view_masks.to(boxes.device),
             self.points,
-            self.box_fit_iterations,
-            self.top_views,
-            self.top_inplanes,
+            self.config.box_fit_iterations,
+            self.config.top_views,
+            self.config.top_inplanes,
             self.z_ref,
-            self.off_axis,
+            self.config.off_axis,
         )
         best = pool.scores.argmax(dim=1)
         obj_ids = self.obj_ids.to(boxes.device)[kept.labels]
@@ -253,8 +250,8 @@ class Detector:
         crops = torch.stack([images[..., b:b + y1 - y0, a:a + x1 - x0] for a, b in windows[:, :2].tolist()], 1)
         outputs = self.model(self.network_input(crops.flatten(0, 1)))
         tiles = self.decoder.decode(outputs, tile_intrinsics(K, windows).flatten(0, 1), (x1 - x0, y1 - y0))
-        return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), self.decoder.nms_iou,
-                            self.decoder.top_k) for i in range(len(images))]
+        return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), self.decoder.config.nms_iou,
+                            self.decoder.config.top_k) for i in range(len(images))]
 
     def network_input(self, images: Tensor) -> Tensor:
         S = self.image_size

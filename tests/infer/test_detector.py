@@ -139,6 +139,6 @@ def test_off_axis_correction_is_on_by_default(detector):
 
     from ssd6d.configs import CONF_DIR
 
-    assert detector.decoder.off_axis is True
-    assert PoseDecoder(detector.decoder.priors, 96, [3, 7], detector.decoder.tables).off_axis is True
+    assert detector.decoder.config.off_axis is True
+    assert PoseDecoder(detector.decoder.priors, 96, [3, 7], detector.decoder.tables).config.off_axis is True
     assert OmegaConf.load(Path(CONF_DIR) / "infer" / "default.yaml").off_axis is True
