@@ -1,6 +1,6 @@
 """The shipped LM-O checkpoint (``checkpoint=lmo``, trained by ``+exp=lmo_cpu`` on renders only) on the 20 real
-frames of the LM-O slice (SSD6D_LMO_DIR), network poses (refine=none, a minute) and refined ones (refine=rgb
-with the default 12 x 3 pools, about 2.5 min with the templates' first build) scored by BOP'19 rules: floors a
+frames of the LM-O slice (SSD6D_LMO_DIR), network poses (refine=none, about 1.2 min) and refined ones (refine=rgb
+with the default 12 x 3 pools, about 4.5 min) scored by BOP'19 rules: floors a
 little under what it scored (docs/lmo_cpu.md), so a change that loses real-photo accuracy in detection,
 decoding, refinement or verification fails here."""
 
@@ -10,10 +10,10 @@ import pytest
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d import pipeline
 
-# docs/lmo_cpu.md: the shipped file scored F1 0.342, AR_MSPD 0.070, AR_MSSD 0.016 on the slice (refine=none)
-# and F1 0.342, AR_MSPD 0.131, AR_MSSD 0.048 with refine=rgb
-FLOORS = {"none": {"F1": 0.30, "AR_MSPD": 0.055, "AR_MSSD": 0.010},
-          "rgb": {"F1": 0.30, "AR_MSPD": 0.11, "AR_MSSD": 0.035}}
+# docs/lmo_cpu.md: the shipped file (trained on tiles) scored F1 0.465, AR_MSPD 0.105, AR_MSSD 0.005 on the
+# slice (refine=none) and F1 0.465, AR_MSPD 0.196, AR_MSSD 0.061 with refine=rgb
+FLOORS = {"none": {"F1": 0.42, "AR_MSPD": 0.09, "AR_MSSD": 0.003},
+          "rgb": {"F1": 0.42, "AR_MSPD": 0.17, "AR_MSSD": 0.05}}
 INFER = {"score_threshold": 0.3, "top_k": 20, "off_axis": True}
 
 
@@ -21,7 +21,7 @@ def test_shipped_checkpoint_is_self_contained_and_small():
     path = resolve_checkpoint("lmo")
     assert path.stat().st_size < 50e6
     payload = read_checkpoint(path)
-    assert payload["meta"]["obj_ids"] == [1, 5, 6, 8, 9, 10, 11, 12]
+    assert payload["meta"]["obj_ids"] == [1, 5, 6, 8, 9, 10, 11, 12] and payload["meta"]["tiles"] == 3
     assert [entry["name"] for entry in payload["objects"]] == ["ape", "can", "cat", "driller", "duck", "eggbox",
                                                                 "glue", "holepuncher"]
 

@@ -71,6 +71,6 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
                          # refinement sees 4x the pixels
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
-    refine: rgb          # the refine group's mode for these frames: ~3 s a frame (+ ~80 s once to build the 8
-                         # objects' templates); on the 20 real frames AR_MSPD 0.13 against 0.07 with none
+    refine: rgb          # the refine group's mode for these frames: ~13 s a frame (+ ~80 s once to build the 8
+                         # objects' templates); on the 20 real frames AR_MSPD 0.196 against 0.105 with none
                          # (decoded as the infer group says, like the synthetic test scenes)

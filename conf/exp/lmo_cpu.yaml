@@ -3,8 +3,9 @@
 #   python -m ssd6d.train +exp=lmo_cpu data.root=/path/to/bop/lmo
 # (the models/ of any BOP LM-O copy; no real image is used for training or to choose the checkpoint:
 # best.pt is chosen on held-out synthetic renders). ImageNet EfficientNet-Lite0, frozen, with two-layer
-# heads, at 256 px, on 320 x 240 tiles of the camera; batches composed from a level-2 view bank under randomized lights and materials, over
-# randomized backgrounds with distractors (conf/data/composed.yaml). Resumable: resume=<run dir>.
+# heads, at 256 px on 320 x 240 tiles of the camera (detection tiles test images the same way); batches
+# composed from a level-2 view bank under randomized lights and materials, over randomized backgrounds with
+# distractors (conf/data/composed.yaml). Resumable: resume=<run dir>.
 # docs/lmo_cpu.md: the shipped checkpoint (ssd6d/assets/checkpoints/lmo.pt), its curves and real-frame scores.
 defaults:
   - override /model: lite0
@@ -53,7 +54,7 @@ train:
   log_every: 20
   val_every: 500
   checkpoint_every: 250
-  max_minutes: 110     # a cap: 2600 steps take ~95 min on two quiet cores
+  max_minutes: 110     # a cap: 2600 steps take ~72 min on two quiet cores (0.6 steps/s)
 
 test:
   root: ${data.root}
