@@ -11,7 +11,7 @@ object under half a tile lies whole inside a neighbouring tile), then runs per-o
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import torch
 from torch import Tensor
@@ -66,8 +66,7 @@ def merge_tiles(tiles: list[Detections], windows: Tensor, image_size: tuple[int,
         if y1 < height:
             inner_edge |= box[:, 3] >= y1 - y0 - edge_margin
         kept = select(dets, ~inner_edge)
-        offset = box.new_tensor([x0, y0, x0, y0])
-        moved.append(Detections(kept.boxes + offset, *(getattr(kept, f.name) for f in fields(Detections)[1:])))
+        moved.append(replace(kept, boxes=kept.boxes + box.new_tensor([x0, y0, x0, y0])))
     merged = concatenate(moved)
     keep = batched_nms(merged.boxes, merged.scores, merged.obj_ids, nms_iou)[:top_k]  # sorted by score
     return select(merged, keep)
