@@ -24,8 +24,8 @@ class DecoderConfig:
     top_inplanes: the pool of each detection. The paper's is 3 x 3; the default 12 x 3 gives the refinement
     and verification more to pick from (on held-out synthetic scenes, refined ADD(-S) recall 0.21 -> 0.38 for
     the demo network, 0.08 -> 0.20 for the shipped LM-O one; without refinement the best pose is the same).
-    off_axis: turn each pose from its viewing ray back to the camera frame (networks are trained on ray-relative labels; False only for old
-    checkpoints trained on on-axis labels). box_fit_iterations: rounds of the box -> translation fit
+    off_axis: turn each pose from its viewing ray back to the camera frame (networks are trained on
+    ray-relative labels; False only for old checkpoints trained on on-axis labels). box_fit_iterations: rounds of the box -> translation fit
     (``ssd6d.infer.pool``). z_ref: metres at which the reference boxes are rendered (the paper's 0.5 m).
     cache_dir: where reference tables are cached (None: no cache).
     """

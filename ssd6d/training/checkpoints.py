@@ -13,6 +13,7 @@ it must have steps left to train (``check_resumable``). How it trains may change
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -69,17 +70,18 @@ def fixed_setting_changes(payload: dict, model_config: dict, meta: dict, data: d
     """What differs between checkpoint ``payload`` and a configured run in what a resume must keep. The data
     settings and the objects are compared only when both sides have them (older files lack them); model
     configs are completed (``complete_model_config``) first."""
-    # "tiles": 1 where it is absent: files (and runs) from before data.tiles trained on whole images
-    fixed_meta = {"tiles": 1, **{key: value for key, value in meta.items() if key not in RESUME_FREE_META_KEYS}}
-    saved_meta = {"tiles": 1, **{key: value for key, value in payload["meta"].items()
-                                 if key not in RESUME_FREE_META_KEYS}}
+    def fixed(settings: dict, free: Iterable[str]) -> dict:
+        # "tiles": 1 where it is absent: files (and runs) from before data.tiles trained on whole images
+        return {"tiles": 1, **{key: value for key, value in settings.items() if key not in free}}
+
+    fixed_meta, saved_meta = fixed(meta, RESUME_FREE_META_KEYS), fixed(payload["meta"], RESUME_FREE_META_KEYS)
     saved = {"model": complete_model_config(payload["model_config"]), "meta": saved_meta}
     configured = {"model": complete_model_config(model_config), "meta": fixed_meta}
     saved_data = (payload["extra"] or {}).get("data")
     if saved_data is not None and data is not None:
         # the view settings are compared in meta; files written before conf/views held them in data too
-        saved["data"] = {"tiles": 1, **{k: v for k, v in saved_data.items() if k not in (*ViewConfig.META_KEYS, "views")}}
-        configured["data"] = {"tiles": 1, **{k: v for k, v in data.items() if k != "views"}}
+        saved["data"] = fixed(saved_data, (*ViewConfig.META_KEYS, "views"))
+        configured["data"] = fixed(data, ("views",))
     saved_objects, configured_objects = object_identities(payload.get("objects")), object_identities(objects)
     if saved_objects is not None and configured_objects is not None:
         saved["objects"], configured["objects"] = saved_objects, configured_objects

@@ -143,7 +143,10 @@ class SyntheticTrainingData:
         self.labeler = PoseLabeler(models, views)
         self.generator = SceneGenerator(models, config, BackgroundPool(background_dir), K=K)
         self.meta = {
-            "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size, "K": scaled_kinect_K(width, height).tolist(), "width": width, "height": height, "tiles": tiles, "dataset_root": str(self.root),
+            "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size,
+            # the whole camera (detection scales it to each image, then cuts the tiles)
+            "K": scaled_kinect_K(width, height).tolist(), "width": width, "height": height, "tiles": tiles,
+            "dataset_root": str(self.root),
         }
 
     def prepare(self) -> None:
