@@ -5,6 +5,7 @@ score_threshold: 0.5     # one value or one per class (in the checkpoint's obj_i
 nms_iou: 0.45            # per-class NMS
 top_k: 100               # detections kept per image
 pre_nms_top_k: 1000      # boxes NMS sees per image
+max_per_class: null      # most detections kept per image and class (null: no cap)
 top_views: 12            # each detection's pool: top views x top in-plane bins (the paper's: 3 x 3); refinement
                          # and verification pick among them, so a larger pool pays when refining
 top_inplanes: 3

@@ -20,13 +20,16 @@ class DecoderConfig:
     """From network outputs to detections with pose pools (``ssd6d.infer.PoseDecoder``).
 
     score_threshold: one value or one per class (in the checkpoint's obj_ids order). nms_iou, top_k,
-    pre_nms_top_k: per-class NMS and how many boxes it sees and keeps (``decode_detections``). top_views,
-    top_inplanes: the pool of each detection. The paper's is 3 x 3; the default 12 x 3 gives the refinement
-    and verification more to pick from (on held-out synthetic scenes, refined ADD(-S) recall 0.21 -> 0.38 for
-    the demo network, 0.08 -> 0.20 for the shipped LM-O one; without refinement the best pose is the same).
-    off_axis: turn each pose from its viewing ray back to the camera frame (networks are trained on
-    ray-relative labels; False only for old checkpoints trained on on-axis labels). box_fit_iterations: rounds of the box -> translation fit
-    (``ssd6d.infer.pool``). z_ref: metres at which the reference boxes are rendered (the paper's 0.5 m).
+    pre_nms_top_k: per-class NMS and how many boxes it sees and keeps (``decode_detections``).
+    max_per_class: most detections kept per image and class (None: no cap); with a low score_threshold it
+    keeps one class's clutter from filling the top_k (and the refinement's time) while the others' true
+    detections fall out. top_views, top_inplanes: the pool of each detection. The paper's is 3 x 3; the
+    default 12 x 3 gives the refinement and verification more to pick from (on held-out synthetic scenes,
+    refined ADD(-S) recall 0.21 -> 0.38 for the demo network, 0.08 -> 0.20 for the shipped LM-O one; without
+    refinement the best pose is the same). off_axis: turn each pose from its viewing ray back to the camera
+    frame (networks are trained on ray-relative labels; False only for old checkpoints trained on on-axis
+    labels). box_fit_iterations: rounds of the box -> translation fit (``ssd6d.infer.pool``). z_ref: metres
+    at which the reference boxes are rendered (the paper's 0.5 m).
     cache_dir: where reference tables are cached (None: no cache).
     """
 
@@ -34,6 +37,7 @@ class DecoderConfig:
     nms_iou: float = 0.45
     top_k: int = 100
     pre_nms_top_k: int = 1000
+    max_per_class: int | None = None
     top_views: int = 12
     top_inplanes: int = 3
     off_axis: bool = True
@@ -46,6 +50,8 @@ class DecoderConfig:
             object.__setattr__(self, "score_threshold", tuple(float(s) for s in self.score_threshold))
         if not 0 < self.nms_iou <= 1 or min(self.top_k, self.pre_nms_top_k, self.top_views, self.top_inplanes) < 1:
             raise ValueError(f"need 0 < nms_iou <= 1 and top_k, pre_nms_top_k, top_views, top_inplanes >= 1, got {self}")
+        if self.max_per_class is not None and self.max_per_class < 1:
+            raise ValueError(f"need max_per_class >= 1 or None, got {self.max_per_class}")
         if self.z_ref <= 0 or self.box_fit_iterations < 0:
             raise ValueError(f"need z_ref > 0 metres and box_fit_iterations >= 0, got {self}")
 

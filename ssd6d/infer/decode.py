@@ -59,6 +59,12 @@ def rank_within_group(group: Tensor, scores: Tensor) -> tuple[Tensor, Tensor]:
     return order, torch.arange(len(order), device=order.device) - first
 
 
+def top_per_group(group: Tensor, scores: Tensor, k: int) -> Tensor:
+    """Indices (ascending) of the ``k`` highest-scored items of every group; group, scores: (N,)."""
+    order, rank = rank_within_group(group, scores)
+    return order[rank < k].sort().values
+
+
 def decode_detections(
     cls_logits: Tensor,
     box_offsets: Tensor,
@@ -68,6 +74,7 @@ def decode_detections(
     top_k: int = 100,
     pre_nms_top_k: int = 1000,
     variances: tuple[float, float] = DEFAULT_VARIANCES,
+    max_per_class: int | None = None,
 ) -> BoxDetections:
     """Threshold, per-class NMS and per-image top-k of SSD outputs.
 
@@ -76,7 +83,9 @@ def decode_detections(
         score_threshold: (C,) per-class minimum score (see ``class_thresholds``); kept scores are strictly above.
         nms_iou: IoU above which a lower-scored box of the same image and class is suppressed.
         top_k: most detections kept per image. pre_nms_top_k: most candidates per image entering NMS
-            (bounds its cost when many boxes pass a low threshold).
+            (bounds its cost when many boxes pass a low threshold). max_per_class: most detections kept per
+            image and class, before top_k (None: no cap), so a low threshold does not let one class's
+            clutter crowd the others out of the top_k.
     Returns:
         BoxDetections (possibly empty).
     """
@@ -102,7 +111,10 @@ def decode_detections(
     )
     boxes = decode_boxes(box_offsets[image_idx, prior_idx], priors.to(box_offsets)[prior_idx], variances)
 
-    keep = batched_nms(boxes, candidate_scores, image_idx * (C1 - 1) + labels, nms_iou)
+    group = image_idx * (C1 - 1) + labels
+    keep = batched_nms(boxes, candidate_scores, group, nms_iou)
+    if max_per_class is not None:
+        keep = keep[top_per_group(group[keep], candidate_scores[keep], max_per_class)]
     order, rank = rank_within_group(image_idx[keep], candidate_scores[keep])
     keep = keep[order[rank < top_k]]
     return BoxDetections(image_idx[keep], prior_idx[keep], labels[keep], candidate_scores[keep], boxes[keep])

@@ -149,6 +149,7 @@ class PoseDecoder:
             self.config.top_k,
             self.config.pre_nms_top_k,
             self.variances,
+            self.config.max_per_class,
         )
         width, height = image_size
         scale = kept.boxes.new_tensor([width, height, width, height]) / self.input_size
@@ -250,8 +251,9 @@ class Detector:
         crops = torch.stack([images[..., b:b + y1 - y0, a:a + x1 - x0] for a, b in windows[:, :2].tolist()], 1)
         outputs = self.model(self.network_input(crops.flatten(0, 1)))
         tiles = self.decoder.decode(outputs, tile_intrinsics(K, windows).flatten(0, 1), (x1 - x0, y1 - y0))
-        return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), self.decoder.config.nms_iou,
-                            self.decoder.config.top_k) for i in range(len(images))]
+        config = self.decoder.config
+        return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), config.nms_iou, config.top_k,
+                            config.max_per_class) for i in range(len(images))]
 
     def network_input(self, images: Tensor) -> Tensor:
         S = self.image_size

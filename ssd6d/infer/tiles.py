@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 from torchvision.ops import batched_nms
 
+from ssd6d.infer.decode import top_per_group
 from ssd6d.infer.detections import Detections
 
 
@@ -48,10 +49,11 @@ def concatenate(parts: list[Detections]) -> Detections:
 
 
 def merge_tiles(tiles: list[Detections], windows: Tensor, image_size: tuple[int, int], nms_iou: float,
-                top_k: int, edge_margin: float = 2.0) -> Detections:
+                top_k: int, max_per_class: int | None = None, edge_margin: float = 2.0) -> Detections:
     """One image's detections from its tiles' (boxes in tile pixels, in ``windows`` order): boxes moved to
     image pixels, detections within ``edge_margin`` pixels of an inner tile edge dropped, per-object NMS at
-    ``nms_iou`` over all tiles, the ``top_k`` best kept, sorted by decreasing score."""
+    ``nms_iou`` over all tiles, the ``max_per_class`` best of each object (None: all), the ``top_k`` best of
+    those, sorted by decreasing score."""
     width, height = image_size
     moved = []
     for dets, (x0, y0, x1, y1) in zip(tiles, windows.tolist()):
@@ -68,5 +70,7 @@ def merge_tiles(tiles: list[Detections], windows: Tensor, image_size: tuple[int,
         kept = select(dets, ~inner_edge)
         moved.append(replace(kept, boxes=kept.boxes + box.new_tensor([x0, y0, x0, y0])))
     merged = concatenate(moved)
-    keep = batched_nms(merged.boxes, merged.scores, merged.obj_ids, nms_iou)[:top_k]  # sorted by score
-    return select(merged, keep)
+    keep = batched_nms(merged.boxes, merged.scores, merged.obj_ids, nms_iou)  # sorted by score
+    if max_per_class is not None:
+        keep = keep[top_per_group(merged.obj_ids[keep], merged.scores[keep], max_per_class)]
+    return select(merged, keep[:top_k])

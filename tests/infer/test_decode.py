@@ -16,7 +16,7 @@ def random_outputs(B=3, A=200, C=4, seed=0):
     return torch.randn(B, A, C + 1, generator=g) * 2, torch.randn(B, A, 4, generator=g) * 0.5, priors
 
 
-def reference_decode(cls_logits, offsets, priors, thresholds, iou, top_k):
+def reference_decode(cls_logits, offsets, priors, thresholds, iou, top_k, max_per_class=None):
     """Loop over images and classes with torchvision.ops.nms: (image, class, score, box) tuples."""
     out = []
     scores = cls_logits.softmax(-1)[..., 1:]
@@ -25,7 +25,7 @@ def reference_decode(cls_logits, offsets, priors, thresholds, iou, top_k):
         kept = []
         for c in range(scores.shape[-1]):
             idx = (scores[b, :, c] > thresholds[c]).nonzero().squeeze(1)
-            keep = idx[nms(boxes[idx], scores[b, idx, c], iou)]
+            keep = idx[nms(boxes[idx], scores[b, idx, c], iou)][:max_per_class]
             kept += [(b, c, scores[b, a, c].item(), a.item()) for a in keep]
         kept.sort(key=lambda k: -k[2])
         out += kept[:top_k]
@@ -47,6 +47,22 @@ def test_matches_per_image_per_class_reference(threshold):
     assert torch.allclose(
         got.boxes, decode_boxes(offsets[got.image_idx, got.prior_idx], priors[got.prior_idx])
     )
+
+
+@pytest.mark.parametrize("max_per_class", [1, 3])
+def test_max_per_class_matches_reference(max_per_class):
+    cls_logits, offsets, priors = random_outputs()
+    thresholds = class_thresholds(0.2, 4)
+    got = decode_detections(cls_logits, offsets, priors, thresholds, nms_iou=0.4, top_k=10,
+                            pre_nms_top_k=10**6, max_per_class=max_per_class)
+    expected = reference_decode(cls_logits, offsets, priors, thresholds, 0.4, 10, max_per_class)
+    assert [(b, c, a) for b, c, _, a in expected] == list(
+        zip(got.image_idx.tolist(), got.labels.tolist(), got.prior_idx.tolist())
+    )
+    per_image_class = torch.bincount(got.image_idx * 4 + got.labels)
+    assert per_image_class.max() == max_per_class  # the cap binds: the uncapped decode keeps more
+    uncapped = decode_detections(cls_logits, offsets, priors, thresholds, nms_iou=0.4, top_k=10, pre_nms_top_k=10**6)
+    assert torch.bincount(uncapped.image_idx * 4 + uncapped.labels).max() > max_per_class
 
 
 def test_hand_case_nms_per_class_and_image():

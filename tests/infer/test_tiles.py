@@ -1,5 +1,7 @@
 """Tiled detection: the grid, tile intrinsics (a crop keeps the camera), the merge across tiles."""
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -57,6 +59,10 @@ def test_merge_drops_cut_objects_and_keeps_one_of_each_duplicate():
     assert merged.scores.tolist() == pytest.approx([0.9, 0.8, 0.7, 0.5])
     assert torch.equal(merged.pool_t[2], right.pool_t[2])  # the kept duplicate brings its own pool
     assert len(merge_tiles([left, right], windows, (480, 240), nms_iou=0.45, top_k=2)) == 2
+    other = replace(right, obj_ids=torch.full((3,), 5))  # the same boxes of another object: no NMS between
+    capped = merge_tiles([left, other], windows, (480, 240), nms_iou=0.45, top_k=10, max_per_class=2)
+    assert capped.obj_ids.tolist() == [3, 5, 5, 3]
+    assert capped.scores.tolist() == pytest.approx([0.9, 0.8, 0.7, 0.6])
 
 
 def test_a_box_decoded_in_a_tile_gives_the_pose_of_the_same_box_in_the_whole_image(detector):  # noqa: F811
