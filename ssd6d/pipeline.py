@@ -2,8 +2,9 @@
 
 ``build_detector`` makes a ``Detector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
 object models unless a dataset is given; a ``DecoderConfig``, ``conf/infer/``); ``detect_image`` runs it on one
-image and, with a ``RefineConfig`` of mode "rgb" | "rgbd" (``conf/refine/``), refines and verifies every hypothesis pool against the objects'
-view templates (``refine_templates``); ``detect_frames`` does that
+image and, with a ``RefineConfig`` of mode "rgb" | "rgbd" (``conf/refine/``), refines and verifies every
+hypothesis pool against the objects' view templates (``refine_templates``), optionally rescoring each
+detection by its pose's verification (``rescored``); ``detect_frames`` does that
 for BOP frames (writing overlays), and ``test_checkpoint`` adds the BOP results CSV and the evaluation
 report of a whole split. Conventions as in ``ssd6d``: metres, OpenCV camera, xyxy boxes.
 """
@@ -26,6 +27,7 @@ from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer import DecoderConfig, Detector
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.overlay import draw_detections
+from ssd6d.infer.tiles import select
 from ssd6d.io import write_png
 from ssd6d.model.checkpoint import (
     checkpoint_object_names,
@@ -88,8 +90,16 @@ def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: Ref
         return detections
     selection = refine_and_select(image, torch.as_tensor(K), detections.pool_R, detections.pool_t,
                                   detections.obj_ids.tolist(), templates, refine, depth=depth)
-    return replace(detections, pool_R=selection.pool_R.to(detections.pool_R.dtype),
-                   pool_t=selection.pool_t.to(detections.pool_t.dtype), best=selection.index)
+    refined = replace(detections, pool_R=selection.pool_R.to(detections.pool_R.dtype),
+                      pool_t=selection.pool_t.to(detections.pool_t.dtype), best=selection.index)
+    return rescored(refined, selection.score) if refine.rescore else refined
+
+
+def rescored(detections: Detections, pose_scores: torch.Tensor) -> Detections:
+    """``detections`` scored by their score times ``pose_scores`` (N,) (the verification of each one's chosen
+    pose), sorted by the new score."""
+    scores = detections.scores * pose_scores.to(detections.scores)
+    return select(replace(detections, scores=scores), scores.argsort(descending=True, stable=True))
 
 
 def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig = RefineConfig("none"),
