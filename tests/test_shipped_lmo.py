@@ -7,14 +7,14 @@ decoding, refinement or verification fails here."""
 import numpy as np
 import pytest
 
-from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d import pipeline
+from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 
-# docs/lmo_cpu.md: the shipped file (trained on tiles) scored F1 0.465, AR_MSPD 0.105, AR_MSSD 0.005 on the
-# slice (refine=none) and F1 0.465, AR_MSPD 0.196, AR_MSSD 0.061 with refine=rgb
-FLOORS = {"none": {"F1": 0.42, "AR_MSPD": 0.09, "AR_MSSD": 0.003},
-          "rgb": {"F1": 0.42, "AR_MSPD": 0.17, "AR_MSSD": 0.05}}
-INFER = {"score_threshold": 0.3, "top_k": 20, "off_axis": True}
+# docs/lmo_cpu.md: with its stored decoding (floor 0.1, 2 per object, top 20) the shipped file scored F1 0.488,
+# AR_MSPD 0.115, AR_MSSD 0.010 on the slice (refine=none) and, with its stored refinement (depth prior 0.3 m,
+# detections rescored by verification), F1 0.513, AR_MSPD 0.227, AR_MSSD 0.098 (refine=rgb)
+FLOORS = {"none": {"F1": 0.45, "AR_MSPD": 0.10, "AR_MSSD": 0.006},
+          "rgb": {"F1": 0.48, "AR_MSPD": 0.20, "AR_MSSD": 0.085}}
 
 
 def test_shipped_checkpoint_is_self_contained_and_small():
@@ -22,6 +22,10 @@ def test_shipped_checkpoint_is_self_contained_and_small():
     assert path.stat().st_size < 50e6
     payload = read_checkpoint(path)
     assert payload["meta"]["obj_ids"] == [1, 5, 6, 8, 9, 10, 11, 12] and payload["meta"]["tiles"] == 3
+    decoder = payload["extra"]["inference"]["decoder"]
+    assert (decoder["score_threshold"], decoder["max_per_class"], decoder["top_k"]) == (0.1, 2, 20)
+    refine = payload["extra"]["inference"]["refine"]
+    assert tuple(refine["rgb"]["prior_sigma"]) == (0.3, 0.3, 0.3, 0.02, 0.02, 0.3) and refine["rescore"]
     assert [entry["name"] for entry in payload["objects"]] == ["ape", "can", "cat", "driller", "duck", "eggbox",
                                                                 "glue", "holepuncher"]
 
@@ -29,7 +33,10 @@ def test_shipped_checkpoint_is_self_contained_and_small():
 @pytest.mark.slow
 @pytest.mark.parametrize("refine", sorted(FLOORS))
 def test_shipped_checkpoint_on_the_real_frames(lmo_dir, tmp_path, refine):
-    report = pipeline.test_checkpoint("lmo", lmo_dir, tmp_path, INFER, "test", refine, overlays=False)
+    # the decoding and refinement stored in the checkpoint (conf/exp/lmo_cpu.yaml's infer and refine)
+    stored = read_checkpoint(resolve_checkpoint("lmo"))["extra"]["inference"]["refine"]
+    report = pipeline.test_checkpoint("lmo", lmo_dir, tmp_path, None, "test", dict(stored, mode=refine),
+                                      overlays=False)
     f1 = np.mean([row["F1"] for row in report["paper"].values()])
     scores = {"F1": f1, "AR_MSPD": report["bop"]["AR_MSPD"], "AR_MSSD": report["bop"]["AR_MSSD"]}
     print(scores)

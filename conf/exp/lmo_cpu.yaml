@@ -61,5 +61,15 @@ test:
   split: test
 
 infer:                 # the test stage's decoding (conf/infer/), stored in the checkpoint
-  score_threshold: 0.3
-  top_k: 20
+  score_threshold: 0.1 # a floor, not an operating point: it keeps 99 % of the true positives on held-out
+                       # synthetic LM-O scenes (their 1st percentile score is 0.09); F1 sweeps its own threshold
+  max_per_class: 2     # LM-O shows each object once: a class's clutter cannot crowd the others out of ...
+  top_k: 20            # ... the 20 a frame that the refinement costs time for
+
+refine:                # the test stage's refinement (conf/refine/), stored in the checkpoint
+  rescore: true        # detections scored by network score x their pose's verification: on the same synthetic
+                       # scenes AR_MSSD 0.331 -> 0.343, AR_MSPD 0.577 -> 0.588, detection F1 0.886 -> 0.884
+  rgb:
+    prior_sigma: [0.3, 0.3, 0.3, 0.02, 0.02, 0.3]  # depth (last) all but free: the box-derived depth is off by
+                       # ~12 % (~12 cm at LM-O's range), far beyond the default 3 cm; on 30 held-out synthetic
+                       # LM-O scenes AR_MSSD 0.253 -> 0.331 (0.10 m: 0.308), AR_MSPD 0.541 -> 0.577
