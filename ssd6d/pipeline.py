@@ -25,9 +25,8 @@ from ssd6d.data.bop import load_frames, write_detections_json, write_results_csv
 from ssd6d.eval.report import evaluate_results
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer import DecoderConfig, Detector
-from ssd6d.infer.detections import Detections
+from ssd6d.infer.detections import Detections, select
 from ssd6d.infer.overlay import draw_detections
-from ssd6d.infer.tiles import select
 from ssd6d.io import write_png
 from ssd6d.model.checkpoint import (
     checkpoint_object_names,

@@ -6,7 +6,7 @@ image (not the network input).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
@@ -90,3 +90,13 @@ class Detections:
             Detection2D(scene_id, im_id, int(obj_id), float(score), boxes[i], time)
             for i, (obj_id, score) in enumerate(zip(self.obj_ids.tolist(), self.scores.tolist()))
         ]
+
+
+def select(detections: Detections, keep: Tensor) -> Detections:
+    """The detections ``keep`` (a bool mask or indices) of ``detections``."""
+    return Detections(*(getattr(detections, f.name)[keep] for f in fields(Detections)))
+
+
+def concatenate(parts: list[Detections]) -> Detections:
+    """The detections of ``parts``, one after another."""
+    return Detections(*(torch.cat([getattr(p, f.name) for p in parts]) for f in fields(Detections)))

@@ -11,14 +11,14 @@ object under half a tile lies whole inside a neighbouring tile), then runs per-o
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import torch
 from torch import Tensor
 from torchvision.ops import batched_nms
 
 from ssd6d.infer.decode import top_per_group
-from ssd6d.infer.detections import Detections
+from ssd6d.infer.detections import Detections, concatenate, select
 
 
 def tile_windows(width: int, height: int, n: int) -> Tensor:
@@ -37,15 +37,6 @@ def tile_intrinsics(K: Tensor, windows: Tensor) -> Tensor:
     shift = torch.zeros(len(windows), 3, 3, dtype=K.dtype, device=K.device)
     shift[:, 0, 2], shift[:, 1, 2] = windows[:, 0].to(K), windows[:, 1].to(K)
     return K[:, None] - shift[None]
-
-
-def select(detections: Detections, keep: Tensor) -> Detections:
-    """The detections ``keep`` (a bool mask or indices) of ``detections``."""
-    return Detections(*(getattr(detections, f.name)[keep] for f in fields(Detections)))
-
-
-def concatenate(parts: list[Detections]) -> Detections:
-    return Detections(*(torch.cat([getattr(p, f.name) for p in parts]) for f in fields(Detections)))
 
 
 def merge_tiles(tiles: list[Detections], windows: Tensor, image_size: tuple[int, int], nms_iou: float,

@@ -74,9 +74,9 @@ class RefineConfig:
     the input poses and keep, per hypothesis, the refined pose only where it scores at least as well (a
     refinement pulled onto clutter is undone). rescore: score each detection by its network score times the
     verification score of its chosen pose, in its 2D box and its pose estimate alike (a box whose pose
-    explains the image ranks first; BOP keeps the best-scored estimates of each object). edge_sigma: Gaussian sigma (pixels) of the scene edges.
-    max_depth_jump: metres; a 3x3 depth neighbourhood spanning more straddles an occlusion boundary and
-    gives no normal. cache_dir: where templates are cached (None: rebuilt every time)."""
+    explains the image ranks first; BOP keeps the best-scored estimates of each object). edge_sigma:
+    Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
+    more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None: rebuilt every time)."""
 
     mode: str = "rgb"
     verify: str | None = None
