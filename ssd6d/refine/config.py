@@ -76,7 +76,8 @@ class RefineConfig:
     verification score of its chosen pose, in its 2D box and its pose estimate alike (a box whose pose
     explains the image ranks first; BOP keeps the best-scored estimates of each object). edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
-    more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None: rebuilt every time)."""
+    more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
+    rebuilt every time)."""
 
     mode: str = "rgb"
     verify: str | None = None
