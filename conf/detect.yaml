@@ -1,6 +1,8 @@
 # python -m ssd6d.detect checkpoint=runs/<time>/checkpoints/best.pt input=path/to/image_or_folder
 # python -m ssd6d.detect checkpoint=lmo input=path/to/photos   (the LM-O checkpoint shipped in the package)
 # Writes <out_dir>/results.csv (BOP results, best pose per detection) and <out_dir>/overlays/<image>.png.
+# A checkpoint that stores the settings it was tested with (lmo does) decodes and refines with those; the
+# infer / refine keys you type still win (refine=none, infer.score_threshold=0.3).
 defaults:
   - infer: default       # thresholds, NMS, pool size (every setting: conf/infer/default.yaml)
   - refine: none         # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
@@ -9,6 +11,8 @@ defaults:
 checkpoint: ???          # an ssd6d checkpoint (.pt) from python -m ssd6d.train, or the name of one shipped
                          # in the package (ssd6d/assets/checkpoints/<name>.pt, e.g. lmo)
 input: ???               # one image (.png, .jpg) or a folder of them
+checkpoint_settings: true  # start from the checkpoint's stored decoding and refinement (when it has them),
+                         # then apply the typed overrides; false = the infer and refine groups alone
 out_dir: runs/detect/${now:%Y-%m-%d_%H-%M-%S}
 intrinsics: null         # null = the checkpoint's training K scaled to each image; or a BOP camera.json
                          # (fx, fy, cx, cy, width, height), whose size must match the images

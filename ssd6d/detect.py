@@ -4,6 +4,10 @@
 ``checkpoint=`` is a .pt file or the name of a checkpoint shipped in the package (``checkpoint=lmo``, see
 ``ssd6d.model.checkpoint.resolve_checkpoint``); a checkpoint that carries its object models needs no dataset,
 and with ``intrinsics=null`` the camera is the checkpoint's training K scaled to each image.
+
+Decoding and refinement start from the settings a checkpoint was tested with, when it stores them
+(``checkpoint_settings=true``): the shipped ``lmo`` detects as its published numbers were measured. What the
+command line types (``refine=none``, ``infer.top_k=5``) still wins, key by key.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from pathlib import Path
 import hydra
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 
@@ -22,9 +28,10 @@ from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import write_detections_json, write_results_csv
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_png, read_rgb, write_png
-from ssd6d.model.checkpoint import resolve_checkpoint
+from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d.pipeline import (
     build_detector,
+    checkpoint_inference,
     detect_image,
     intrinsics_for,
     refine_templates,
@@ -69,21 +76,62 @@ def detection_summary(detections, meta: dict, shown: int = 5) -> str:
     return ": " + ", ".join(f"{names.get(i, i)} {score:.2f}" for i, score in pairs) + more
 
 
-def detect(cfg: DictConfig) -> Path:
+def typed_keys(overrides) -> set[str]:
+    """The config keys that command-line overrides set: ``refine=rgb`` -> "refine", ``infer.top_k=5`` ->
+    "infer.top_k" (Hydra's own override grammar)."""
+    return {override.key_or_group for override in OverridesParser.create().parse_overrides(list(overrides))}
+
+
+def starting_from(stored: dict, configured: DictConfig, group: str, typed: set[str]) -> dict:
+    """The ``group`` settings ("infer" or "refine") to run: the checkpoint's ``stored`` ones over the
+    ``configured`` group (which fills keys newer than the checkpoint), except every key under ``group`` that
+    was ``typed``, which keeps its configured value. Selecting the refine group (``refine=none``) types its
+    mode."""
+    settings = OmegaConf.merge(configured, stored)
+    for key in sorted(typed):
+        if key == group and group == "refine":
+            key = "refine.mode"
+        if key.startswith(f"{group}."):
+            name = key.removeprefix(f"{group}.")
+            OmegaConf.update(settings, name, OmegaConf.select(configured, name), merge=False)
+    return OmegaConf.to_container(settings, resolve=True)
+
+
+def run_settings(cfg: DictConfig, checkpoint: Path, typed: set[str]) -> tuple[dict, dict, str]:
+    """(decoding, refinement, where they came from) for ``cfg``: the infer and refine groups, or, with
+    ``checkpoint_settings`` and a checkpoint that stores its test settings, those with ``typed`` on top."""
+    infer, refine = (OmegaConf.to_container(cfg[group], resolve=True) for group in ("infer", "refine"))
+    stored = checkpoint_inference(read_checkpoint(checkpoint)) if cfg.checkpoint_settings else {}
+    if not stored:
+        return infer, refine, "the infer and refine groups"
+    if "decoder" in stored:
+        infer = starting_from(stored["decoder"], cfg.infer, "infer", typed)
+    if "refine" in stored:
+        refine = starting_from(stored["refine"], cfg.refine, "refine", typed)
+    mine = sorted(key for key in typed if key.split(".")[0] in ("infer", "refine"))
+    return infer, refine, "the checkpoint's stored settings" + (f", with {', '.join(mine)} as typed" if mine else "")
+
+
+def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     """Run the detector of ``cfg`` (conf/detect.yaml) over its input; returns the results CSV path.
+    ``typed``: the config keys the command line set (``typed_keys``), which win over a checkpoint's stored
+    settings.
 
     A failing image is reported and skipped (``on_error=skip``) or ends the run (``stop``); either way
     ``results.csv`` holds the estimates of every image done."""
-    refine = RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True))
-    if refine.mode == "rgbd" and not cfg.depth:
-        raise ValueError("refine=rgbd needs depth=<folder of depth PNGs named like the images>")
     if cfg.on_error not in ON_ERROR:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
+    checkpoint = resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path("."))
+    infer, refine, source = run_settings(cfg, checkpoint, typed)
+    refine = RefineConfig.of(refine)
+    if refine.mode == "rgbd" and not cfg.depth:
+        raise ValueError("refine=rgbd needs depth=<folder of depth PNGs named like the images>")
     detector, meta, models = build_detector(
-        resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path(".")),
-        OmegaConf.to_container(cfg.infer, resolve=True),
+        checkpoint, infer,
         to_absolute_path(cfg.dataset_root) if cfg.dataset_root else None, cfg.models_subdir, cfg.device,
     )
+    print(f"decoding (score >= {infer['score_threshold']}, top {infer['top_k']}) and refinement "
+          f"({refine.mode}) from {source}")
     if cfg.intrinsics:
         source = to_absolute_path(cfg.intrinsics)
         K, *size = read_camera_json(source)
@@ -144,7 +192,7 @@ def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="detect")
 def main(cfg: DictConfig) -> str:
-    return str(detect(cfg))
+    return str(detect(cfg, typed_keys(HydraConfig.get().overrides.task)))
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from hydra import compose, initialize_config_dir
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_models
-from ssd6d.detect import detect
+from ssd6d.detect import detect, typed_keys
 from ssd6d.model.checkpoint import build_ssd6d, save_checkpoint
 
 OBJ_IDS = [2, 4]
@@ -59,18 +59,11 @@ def setup(tmp_path_factory):
 
 def run(setup, tmp_path, *overrides):
     root, checkpoint, images = setup
+    overrides = [f"checkpoint={checkpoint}", f"input={images}", f"out_dir={tmp_path}",
+                 f"infer.cache_dir={root / 'cache'}", *overrides]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose(
-            "detect",
-            overrides=[
-                f"checkpoint={checkpoint}",
-                f"input={images}",
-                f"out_dir={tmp_path}",
-                f"infer.cache_dir={root / 'cache'}",
-                *overrides,
-            ],
-        )
-    return detect(cfg)
+        cfg = compose("detect", overrides=overrides)
+    return detect(cfg, typed_keys(overrides))  # as the command line does
 
 
 def test_forced_detections_write_csv_and_overlays(setup, tmp_path):

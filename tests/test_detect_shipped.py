@@ -13,7 +13,7 @@ from torchvision.ops import box_iou
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import load_models, read_results_csv
-from ssd6d.detect import detect, intrinsics_for
+from ssd6d.detect import detect, intrinsics_for, starting_from, typed_keys
 from ssd6d.model import checkpoint as ckpt
 from ssd6d.model.checkpoint import build_ssd6d, export_checkpoint, read_checkpoint, save_checkpoint
 from ssd6d.pipeline import build_detector, detect_image
@@ -53,10 +53,11 @@ def setup(lmo_dir, tmp_path_factory):
 
 def run(setup, out, checkpoint, *overrides):
     folder, _, images = setup
+    overrides = [f"checkpoint={checkpoint}", f"input={images}", f"out_dir={out}",
+                 f"infer.cache_dir={folder / 'cache'}", *overrides]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("detect", overrides=[f"checkpoint={checkpoint}", f"input={images}", f"out_dir={out}",
-                                           f"infer.cache_dir={folder / 'cache'}", *overrides])
-    return detect(cfg)
+        cfg = compose("detect", overrides=overrides)
+    return detect(cfg, typed_keys(overrides))  # as the command line does
 
 
 @pytest.fixture
@@ -150,3 +151,39 @@ def test_a_checkpoint_trained_on_tiles_detects_on_tiles(setup, tmp_path):
     estimates = read_results_csv(run(setup, tmp_path / "out", tiled, "infer.score_threshold=0.0", "infer.top_k=2",
                                      "overlays=false"))
     assert len(estimates) == 4 and all(e.t[2] > 0 for e in estimates)
+
+
+def test_typed_keys_name_what_the_command_line_set():
+    assert typed_keys(["checkpoint=lmo", "refine=rgb", "infer.top_k=5", "+extra.key=1",
+                       "refine.rgb.prior_sigma=[0.3,0.3]"]) == {
+        "checkpoint", "refine", "infer.top_k", "extra.key", "refine.rgb.prior_sigma"}
+
+
+def test_stored_settings_fill_what_was_not_typed():
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("detect", overrides=["checkpoint=x", "input=y", "refine=none", "infer.top_k=5"])
+    stored = {"score_threshold": 0.1, "top_k": 20}  # an older checkpoint: no max_per_class stored
+    infer = starting_from(stored, cfg.infer, "infer", {"infer.top_k", "refine"})
+    assert (infer["score_threshold"], infer["top_k"], infer["max_per_class"]) == (0.1, 5, None)
+    stored = {"mode": "rgb", "rescore": True, "rgb": {"n_rounds": 8, "prior_sigma": [0.3] * 6}}
+    refine = starting_from(stored, cfg.refine, "refine", {"refine", "infer.top_k"})  # refine=none typed
+    assert (refine["mode"], refine["rescore"], refine["rgb"]["prior_sigma"]) == ("none", True, [0.3] * 6)
+    assert starting_from(stored, cfg.refine, "refine", {"infer.top_k"})["mode"] == "rgb"
+    refine = starting_from(stored, cfg.refine, "refine", {"refine.rgb.n_rounds"})
+    assert refine["rgb"]["n_rounds"] == cfg.refine.rgb.n_rounds == 8 and refine["rgb"]["n_iters"] == 4
+
+
+def test_a_checkpoint_detects_with_its_stored_settings_unless_told_otherwise(setup, tmp_path):
+    """The stored decoding (score 0, top 3) replaces the group defaults (0.5, top 100, which find nothing in
+    these frames with an untrained net); a typed key or checkpoint_settings=false wins over it."""
+    folder, checkpoint, _ = setup
+    payload = read_checkpoint(checkpoint)
+    stored = {"decoder": {"score_threshold": 0.0, "top_k": 3}, "refine": {"mode": "none", "rescore": True}}
+    tested = tmp_path / "tested.pt"
+    torch.save(dict(payload, extra={"inference": stored}), tested)
+    count = {}
+    for name, options in {"stored": [], "typed": ["infer.top_k=1"], "groups": ["checkpoint_settings=false"],
+                          "groups_typed": ["checkpoint_settings=false", "infer.score_threshold=0.0"]}.items():
+        count[name] = len(read_results_csv(run(setup, tmp_path / name, tested, "overlays=false", *options)))
+    assert (count["stored"], count["typed"], count["groups"]) == (6, 2, 0)
+    assert count["groups_typed"] > 6  # the group's top 100
