@@ -6,15 +6,21 @@ decoding, refinement or verification fails here."""
 
 import numpy as np
 import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from ssd6d import pipeline
+from ssd6d.configs import CONF_DIR
+from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
+from ssd6d.refine import RefineConfig
 
 # docs/lmo_cpu.md: with its stored decoding (floor 0.1, 2 per object, top 20) the shipped file scored F1 0.488,
 # AR_MSPD 0.115, AR_MSSD 0.010 on the slice (refine=none) and, with its stored refinement (depth prior 0.3 m,
-# detections rescored by verification), F1 0.513, AR_MSPD 0.227, AR_MSSD 0.098 (refine=rgb)
+# the verified depth search +-15 %, detections rescored by verification), F1 0.514, AR_MSPD 0.244, AR_MSSD 0.106
+# (refine=rgb)
 FLOORS = {"none": {"F1": 0.45, "AR_MSPD": 0.10, "AR_MSSD": 0.006},
-          "rgb": {"F1": 0.48, "AR_MSPD": 0.20, "AR_MSSD": 0.085}}
+          "rgb": {"F1": 0.48, "AR_MSPD": 0.22, "AR_MSSD": 0.095}}
 
 
 def test_shipped_checkpoint_is_self_contained_and_small():
@@ -26,8 +32,18 @@ def test_shipped_checkpoint_is_self_contained_and_small():
     assert (decoder["score_threshold"], decoder["max_per_class"], decoder["top_k"]) == (0.1, 2, 20)
     refine = payload["extra"]["inference"]["refine"]
     assert tuple(refine["rgb"]["prior_sigma"]) == (0.3, 0.3, 0.3, 0.02, 0.02, 0.3) and refine["rescore"]
+    assert (refine["depth_search"], refine["depth_step"]) == (0.15, 0.01)
     assert [entry["name"] for entry in payload["objects"]] == ["ape", "can", "cat", "driller", "duck", "eggbox",
                                                                 "glue", "holepuncher"]
+
+
+def test_the_recipe_tests_with_the_settings_the_checkpoint_ships_with():
+    """+exp=lmo_cpu's infer and refine groups are what lmo.pt stores: a retrained checkpoint ships the same."""
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=["+exp=lmo_cpu", "data.root=/nowhere"])
+    stored = read_checkpoint(resolve_checkpoint("lmo"))["extra"]["inference"]
+    assert DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True)) == DecoderConfig.of(stored["decoder"])
+    assert RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True)) == RefineConfig.of(stored["refine"])
 
 
 @pytest.mark.slow

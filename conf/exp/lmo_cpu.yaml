@@ -69,6 +69,9 @@ infer:                 # the test stage's decoding (conf/infer/), stored in the 
 refine:                # the test stage's refinement (conf/refine/), stored in the checkpoint
   rescore: true        # detections scored by network score x their pose's verification: on the same synthetic
                        # scenes AR_MSSD 0.331 -> 0.343, AR_MSPD 0.577 -> 0.588, detection F1 0.886 -> 0.884
+  depth_search: 0.15   # then each pose's depth (along its ray) scaled by the best-verified factor in 0.85..1.15:
+                       # on the same synthetic scenes AR_MSSD 0.343 -> 0.392, AR_MSPD 0.588 -> 0.597
+  depth_step: 0.01
   rgb:
     prior_sigma: [0.3, 0.3, 0.3, 0.02, 0.02, 0.3]  # depth (last) all but free: the box-derived depth is off by
                        # ~12 % (~12 cm at LM-O's range), far beyond the default 3 cm; on 30 held-out synthetic

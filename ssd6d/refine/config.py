@@ -74,7 +74,11 @@ class RefineConfig:
     the input poses and keep, per hypothesis, the refined pose only where it scores at least as well (a
     refinement pulled onto clutter is undone). rescore: score each detection by its network score times the
     verification score of its chosen pose, in its 2D box and its pose estimate alike (a box whose pose
-    explains the image ranks first; BOP keeps the best-scored estimates of each object). edge_sigma:
+    explains the image ranks first; BOP keeps the best-scored estimates of each object). depth_search,
+    depth_step: after refinement, each hypothesis's translation is scaled along its viewing ray (its image
+    position kept) by every factor in 1 +- depth_search, depth_step apart, and keeps the one that verifies
+    best (0: off). A contour pins depth down least of all, and the verification score, sharp at the true
+    outline, resolves it better than the refinement's edge search does. edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
     more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
     rebuilt every time)."""
@@ -83,6 +87,8 @@ class RefineConfig:
     verify: str | None = None
     keep_input: bool = True
     rescore: bool = False
+    depth_search: float = 0.0
+    depth_step: float = 0.01
     edge_sigma: float = 1.0
     max_depth_jump: float = 0.01
     cache_dir: str | None = str(DEFAULT_CACHE_DIR)
@@ -96,6 +102,9 @@ class RefineConfig:
             raise ValueError(f"refine mode must be one of {REFINE_MODES}, got {self.mode!r}")
         if self.verify is not None and self.verify not in VERIFY_MODES:
             raise ValueError(f"refine.verify must be one of {VERIFY_MODES} or null, got {self.verify!r}")
+        if not 0.0 <= self.depth_search < 1.0 or self.depth_step <= 0.0:
+            raise ValueError(f"refine.depth_search must be in [0, 1) and depth_step > 0, got {self.depth_search}, "
+                             f"{self.depth_step}")
 
     @classmethod
     def of(cls, value: RefineConfig | Mapping | str | None) -> RefineConfig:

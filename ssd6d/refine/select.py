@@ -56,6 +56,26 @@ def _check_pool(R, t, obj_ids) -> tuple[Tensor, Tensor, list[int]]:
     return R, t, obj_ids
 
 
+def depth_factors(search: float, step: float) -> Tensor:
+    """The factors 1 - search ... 1 + search, ``step`` apart, 1 among them: (M,) float64."""
+    half = round(search / step)
+    return 1.0 + step * torch.arange(-half, half + 1, dtype=torch.float64)
+
+
+def best_verified_depth(R: Tensor, t: Tensor, score: Tensor, scores, factors: Tensor) -> tuple[Tensor, Tensor]:
+    """Each hypothesis R (N, 3, 3), t (N, 3) (verified ``score`` (N,) as it is) with t scaled by the factor
+    of ``factors`` that ``scores(R, t)`` rates best (ties keep the smaller change): returns (t, score)."""
+    best_t, best = t.clone(), score.clone()
+    for factor in sorted(factors.tolist(), key=lambda f: abs(f - 1.0)):  # one batch per factor
+        if factor == 1.0:
+            continue
+        scaled = t * factor
+        candidate = scores(R, scaled)
+        better = candidate > best
+        best_t, best = torch.where(better[:, None], scaled, best_t), torch.where(better, candidate, best)
+    return best_t, best
+
+
 def refine_and_select(
     image: Tensor,
     K: Tensor,
@@ -75,6 +95,7 @@ def refine_and_select(
             its refined pose only where that scores at least as well (a refinement pulled onto clutter is
             undone).
         depth: (H, W) metres, required by mode or verify "rgbd".
+        With ``config.depth_search`` each hypothesis then takes the depth (along its ray) that verifies best.
     Returns:
         Selection. A hypothesis whose refinement failed keeps its input pose and flag and competes with
         its verification score like the others.
@@ -115,6 +136,9 @@ def refine_and_select(
         refined.R = torch.where(worse[:, None, None], flat_R, refined.R)
         refined.t = torch.where(worse[:, None], flat_t, refined.t)
         score = torch.maximum(score, input_score)
+    if config.depth_search:
+        refined.t, score = best_verified_depth(refined.R, refined.t, score, scores,
+                                               depth_factors(config.depth_search, config.depth_step))
     pool_R, pool_t = refined.R.reshape(n, p, 3, 3), refined.t.reshape(n, p, 3)
     pool_score, pool_status = score.reshape(n, p), refined.status.reshape(n, p)
     index = pool_score.argmax(1)

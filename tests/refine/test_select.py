@@ -7,6 +7,7 @@ from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
+from ssd6d.refine.select import depth_factors
 
 
 def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, refine_templates, eval_models):
@@ -48,3 +49,28 @@ def test_refine_and_select_input_errors(refine_templates):
         refine_and_select(image, K, np.zeros((1, 0, 3, 3)), np.zeros((1, 0, 3)), [1], refine_templates)
     empty = refine_and_select(image, K, np.zeros((0, 9, 3, 3)), np.zeros((0, 9, 3)), [], refine_templates)
     assert empty.R.shape == (0, 3, 3) and empty.pool_score.shape == (0, 9)
+
+
+def test_depth_search_takes_each_pose_to_the_depth_that_verifies_best(make_scene, refine_templates):
+    """The true pose pushed 8 % and 12 % deeper and 10 % nearer along its ray comes back within 2 %, with its
+    image position kept; with the search off the depth stays where it was put."""
+    rng = np.random.default_rng(21)
+    scene = make_scene(rng, 9)
+    factors = torch.tensor([1.08, 1.12, 0.90], dtype=torch.float64)
+    t = torch.as_tensor(scene.t, dtype=torch.float64) * factors[:, None]
+    R = torch.as_tensor(scene.R, dtype=torch.float64).expand(3, 3, 3)
+    config = RefineConfig(mode="none", depth_search=0.15, depth_step=0.01)
+    off = refine_and_select(scene.image, K, R[None], t[None], [9], refine_templates, RefineConfig(mode="none"))
+    searched = refine_and_select(scene.image, K, R[None], t[None], [9], refine_templates, config)
+    torch.testing.assert_close(off.pool_t[0], t)
+    found = searched.pool_t[0, :, 2] / scene.t[2]
+    assert ((found - 1).abs() <= 0.02).all(), found.tolist()
+    torch.testing.assert_close(searched.pool_t[0] / searched.pool_t[0, :, 2:], t / t[:, 2:])  # along the ray
+    assert (searched.pool_score >= off.pool_score).all() and (searched.pool_score > off.pool_score).any()
+
+
+def test_depth_factors_are_symmetric_about_one():
+    torch.testing.assert_close(depth_factors(0.03, 0.01), torch.tensor([0.97, 0.98, 0.99, 1.0, 1.01, 1.02, 1.03],
+                                                                        dtype=torch.float64))
+    with pytest.raises(ValueError, match="depth_search must be in"):
+        RefineConfig(depth_search=-0.1)
