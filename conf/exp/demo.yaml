@@ -73,4 +73,5 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
     checkpoint: lmo      # a shipped name or a path; null = skip
     refine: rgb          # the refine group's mode for these frames: ~13 s a frame (+ ~80 s once to build the 8
                          # objects' templates); on the 20 real frames AR_MSPD 0.196 against 0.105 with none
+                         # (before the depth search)
                          # (decoded as the infer group says, like the synthetic test scenes)

@@ -7,7 +7,9 @@ from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
-from ssd6d.refine.select import depth_factors
+from ssd6d.refine.edges import image_edges
+from ssd6d.refine.select import best_verified_depth, depth_factors
+from ssd6d.refine.verify import verify_rgb
 
 
 def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, refine_templates, eval_models):
@@ -53,20 +55,37 @@ def test_refine_and_select_input_errors(refine_templates):
 
 def test_depth_search_takes_each_pose_to_the_depth_that_verifies_best(make_scene, refine_templates):
     """The true pose pushed 8 % and 12 % deeper and 10 % nearer along its ray comes back within 2 %, with its
-    image position kept; with the search off the depth stays where it was put."""
+    image position kept and a better score."""
     rng = np.random.default_rng(21)
     scene = make_scene(rng, 9)
-    factors = torch.tensor([1.08, 1.12, 0.90], dtype=torch.float64)
-    t = torch.as_tensor(scene.t, dtype=torch.float64) * factors[:, None]
+    t = torch.as_tensor(scene.t, dtype=torch.float64) * torch.tensor([[1.08], [1.12], [0.90]], dtype=torch.float64)
     R = torch.as_tensor(scene.R, dtype=torch.float64).expand(3, 3, 3)
-    config = RefineConfig(mode="none", depth_search=0.15, depth_step=0.01)
-    off = refine_and_select(scene.image, K, R[None], t[None], [9], refine_templates, RefineConfig(mode="none"))
-    searched = refine_and_select(scene.image, K, R[None], t[None], [9], refine_templates, config)
-    torch.testing.assert_close(off.pool_t[0], t)
-    found = searched.pool_t[0, :, 2] / scene.t[2]
+    edges = image_edges(scene.image)
+
+    def scores(R_, t_):
+        return verify_rgb(scene.image, K, R_, t_, [9] * len(R_), refine_templates, edges=edges)
+
+    before = scores(R, t)
+    found_t, after = best_verified_depth(R, t, before, scores, depth_factors(0.15, 0.01))
+    found = found_t[:, 2] / scene.t[2]
     assert ((found - 1).abs() <= 0.02).all(), found.tolist()
-    torch.testing.assert_close(searched.pool_t[0] / searched.pool_t[0, :, 2:], t / t[:, 2:])  # along the ray
-    assert (searched.pool_score >= off.pool_score).all() and (searched.pool_score > off.pool_score).any()
+    torch.testing.assert_close(found_t / found_t[:, 2:], t / t[:, 2:])  # along the ray
+    assert (after > before).all()
+    torch.testing.assert_close(after, scores(R, found_t))
+
+
+def test_depth_search_refines_the_refined_poses_only(make_scene, refine_templates):
+    rng = np.random.default_rng(22)
+    scene = make_scene(rng, 9)
+    R, t = perturb(rng, scene.R, scene.t, 3)
+    t = t * 1.1
+    pools = (torch.as_tensor(R)[None], torch.as_tensor(t)[None])
+    off, on = RefineConfig(mode="rgb", depth_search=0.0), RefineConfig(mode="rgb", depth_search=0.15)
+    plain, searched = (refine_and_select(scene.image, K, *pools, [9], refine_templates, c) for c in (off, on))
+    assert (searched.pool_score >= plain.pool_score).all()
+    torch.testing.assert_close(searched.pool_R, plain.pool_R)  # only depth moves
+    kept = refine_and_select(scene.image, K, *pools, [9], refine_templates, RefineConfig(mode="none", depth_search=0.15))
+    torch.testing.assert_close(kept.pool_t, pools[1])
 
 
 def test_depth_factors_are_symmetric_about_one():
