@@ -7,9 +7,9 @@
 3. detects, refines (RGB contours) and verifies every hypothesis pool, writing ``results.csv`` and overlays;
 4. evaluates (``ssd6d.eval.report``) and prints the metrics table;
 5. runs the shipped LM-O checkpoint (``checkpoint=lmo``, ``conf/exp/lmo_cpu.yaml``) on three real LM-O frames
-   shipped in ``ssd6d/assets/lmo_frames`` (CC BY-SA 4.0, see its ATTRIBUTION.md), refined as
-   ``demo.real_frames.refine`` says (none by default), and
-   prints their metrics: ``real_frames/`` (results.csv, overlays, eval/).
+   shipped in ``ssd6d/assets/lmo_frames`` (CC BY-SA 4.0, see its ATTRIBUTION.md), decoded and refined with
+   the settings the checkpoint stores (as ``python -m ssd6d.detect checkpoint=lmo`` does), in the mode
+   ``demo.real_frames.refine`` names, and prints their metrics: ``real_frames/`` (results.csv, overlays, eval/).
 
 Everything lands in one run directory: ``config.yaml``, ``tensorboard/``, ``checkpoints/``, ``test_data/``,
 ``results.csv``, ``overlays/<scene>_<image>.png``, ``eval/`` (tables, metrics.json, plots). Arguments are Hydra overrides of
@@ -31,7 +31,8 @@ from ssd6d.assets import LMO_FRAMES_ROOT
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.synth import write_synthetic_dataset
 from ssd6d.infer import DecoderConfig
-from ssd6d.pipeline import test_checkpoint
+from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
+from ssd6d.pipeline import checkpoint_inference, test_checkpoint
 from ssd6d.refine import RefineConfig
 from ssd6d.train import train
 
@@ -75,9 +76,10 @@ def run_demo(overrides: list[str]) -> dict:
     if real.checkpoint is not None:
         print(f"[5/5] the shipped checkpoint {real.checkpoint!r} on {LMO_FRAMES_ROOT.name}: three real LM-O "
               f"frames (refine={real.refine})")
-        real_report = test_checkpoint(real.checkpoint, LMO_FRAMES_ROOT, run_dir / "real_frames",
-                                      infer, "test",
-                                      replace(refine, mode=real.refine))
+        # as the checkpoint was measured: its stored decoding (infer=None) and refinement, in the mode asked for
+        stored = checkpoint_inference(read_checkpoint(resolve_checkpoint(real.checkpoint))).get("refine")
+        real_report = test_checkpoint(real.checkpoint, LMO_FRAMES_ROOT, run_dir / "real_frames", None, "test",
+                                      replace(RefineConfig.of(stored or refine), mode=real.refine))
         print(real_report["markdown"])
         print(f"overlays of the real frames: {run_dir / 'real_frames' / 'overlays'}")
         report["real_frames"] = real_report

@@ -43,5 +43,7 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     real = tmp_path / "real_frames"
     assert sorted(p.name for p in (real / "overlays").glob("*.png")) == [
         "000002_000003.png", "000002_000008.png", "000002_000017.png"]
-    assert {e.im_id for e in read_results_csv(real / "results.csv")} <= {3, 8, 17}
+    real_estimates = read_results_csv(real / "results.csv")
+    assert {e.im_id for e in real_estimates} <= {3, 8, 17}
+    assert len(real_estimates) > 3 * 2  # decoded as the checkpoint stores (top 20), not as the demo's top 2
     assert report["real_frames"]["bop"]["targets_count"] > 0

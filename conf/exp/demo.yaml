@@ -71,7 +71,7 @@ demo:                    # python -m ssd6d.demo (make demo): train, then test on
                          # refinement sees 4x the pixels
   real_frames:           # then the shipped LM-O checkpoint on three real LM-O frames (ssd6d/assets/lmo_frames)
     checkpoint: lmo      # a shipped name or a path; null = skip
-    refine: rgb          # the refine group's mode for these frames: ~13 s a frame (+ ~80 s once to build the 8
-                         # objects' templates); on the 20 real frames AR_MSPD 0.196 against 0.105 with none
-                         # (before the depth search)
-                         # (decoded as the infer group says, like the synthetic test scenes)
+    refine: rgb          # the mode for these frames (none | rgb): ~20 s a frame (+ ~80 s once to build the 8
+                         # objects' templates). Decoding and the refinement's settings are the ones the
+                         # checkpoint stores (docs/lmo_cpu.md: on the 20 real frames AR_MSPD 0.244 against
+                         # 0.115 with none)
