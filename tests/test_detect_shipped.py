@@ -176,7 +176,7 @@ def test_stored_settings_fill_what_was_not_typed():
 def test_a_checkpoint_detects_with_its_stored_settings_unless_told_otherwise(setup, tmp_path):
     """The stored decoding (score 0, top 3) replaces the group defaults (0.5, top 100, which find nothing in
     these frames with an untrained net); a typed key or checkpoint_settings=false wins over it."""
-    folder, checkpoint, _ = setup
+    _, checkpoint, _ = setup
     payload = read_checkpoint(checkpoint)
     stored = {"decoder": {"score_threshold": 0.0, "top_k": 3}, "refine": {"mode": "none", "rescore": True}}
     tested = tmp_path / "tested.pt"

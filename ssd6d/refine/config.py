@@ -77,8 +77,9 @@ class RefineConfig:
     explains the image ranks first; BOP keeps the best-scored estimates of each object). depth_search,
     depth_step: after refinement, each hypothesis's translation is scaled along its viewing ray (its image
     position kept) by every factor in 1 +- depth_search, depth_step apart, and keeps the one that verifies
-    best (0: off; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes). A contour pins depth down least of all, and the verification score, sharp at the true
-    outline, resolves it better than the refinement's edge search does. edge_sigma:
+    best (0: off; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes). A contour pins depth
+    down least of all, and the verification score, sharp at the true outline, resolves it better than the
+    refinement's edge search does. edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
     more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
     rebuilt every time)."""

@@ -84,7 +84,8 @@ def test_depth_search_refines_the_refined_poses_only(make_scene, refine_template
     plain, searched = (refine_and_select(scene.image, K, *pools, [9], refine_templates, c) for c in (off, on))
     assert (searched.pool_score >= plain.pool_score).all()
     torch.testing.assert_close(searched.pool_R, plain.pool_R)  # only depth moves
-    kept = refine_and_select(scene.image, K, *pools, [9], refine_templates, RefineConfig(mode="none", depth_search=0.15))
+    unrefined = RefineConfig(mode="none", depth_search=0.15)
+    kept = refine_and_select(scene.image, K, *pools, [9], refine_templates, unrefined)
     torch.testing.assert_close(kept.pool_t, pools[1])
 
 
