@@ -9,7 +9,8 @@ to the network forward (mobilenetv3_small_100 at 160 with LM-O heads: backbone +
 run.
 Rows: the view templates of the 8 objects (built into an empty cache, then read back), and per mode the
 refinement alone, the verification alone, and ``refine_and_select`` (refinement, verification of the refined
-and the input poses, selection: what ``python -m ssd6d.detect refine=...`` runs per image).
+and the input poses, selection: what ``python -m ssd6d.detect refine=...`` runs per image; for RGB also
+without the depth search).
 Time: the best of the repeats after a warm-up; memory: the process's peak resident set and its rise.
 """
 
@@ -100,7 +101,13 @@ def main() -> None:
         ok = int((refined.status == 0).sum())
         print(line(f"refinement {mode}", t_ref, m_ref, f"{ok} of {n * p} converged"))
         print(line(f"verification {mode}", t_ver, m_ver))
-        print(line(f"refine_and_select {mode}", t_all, m_all, "refinement + 2 verifications + selection"))
+        print(line(f"refine_and_select {mode}", t_all, m_all, "refinement + 2 verifications + selection"
+                   + (f" + the depth search (±{config.depth_search:.0%})" if mode == "rgb" else "")))
+        if mode == "rgb":  # the same without the depth search, for its cost
+            plain = RefineConfig(mode=mode, depth_search=0.0)
+            t_plain, m_plain, _ = measure(lambda: refine_and_select(
+                image, K, pool_R, pool_t, detection_ids, templates, plain), args.repeats, cpu)
+            print(line("refine_and_select rgb, depth_search=0", t_plain, m_plain))
 
 
 if __name__ == "__main__":

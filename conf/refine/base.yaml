@@ -4,7 +4,7 @@ mode: rgb
 verify: null             # rgb | rgbd | null (rgbd when there is depth)
 keep_input: true         # score the input poses too; keep a refined pose only where it scores as well
 rescore: false           # score each detection by network score x its chosen pose's verification score
-depth_search: 0.15       # after refinement, scale each pose's depth by 1 +- this (along its ray) to the
+depth_search: 0.15       # after rgb refinement, scale each pose's depth by 1 +- this (along its ray) to the
 depth_step: 0.01         # best-verified factor, depth_step apart; 0 = off (synthetic LM-O: AR_MSSD 0.343 -> 0.392)
 edge_sigma: 1.0
 max_depth_jump: 0.01

@@ -75,7 +75,7 @@ class RefineConfig:
     refinement pulled onto clutter is undone). rescore: score each detection by its network score times the
     verification score of its chosen pose, in its 2D box and its pose estimate alike (a box whose pose
     explains the image ranks first; BOP keeps the best-scored estimates of each object). depth_search,
-    depth_step: after refinement, each hypothesis's translation is scaled along its viewing ray (its image
+    depth_step: after RGB refinement, each hypothesis's translation is scaled along its viewing ray (its image
     position kept) by every factor in 1 +- depth_search, depth_step apart, and keeps the one that verifies
     best (0: off; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes). A contour pins depth
     down least of all, and the verification score, sharp at the true outline, resolves it better than the

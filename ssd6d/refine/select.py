@@ -95,8 +95,8 @@ def refine_and_select(
             its refined pose only where that scores at least as well (a refinement pulled onto clutter is
             undone).
         depth: (H, W) metres, required by mode or verify "rgbd".
-        With ``config.depth_search`` each refined hypothesis then takes the depth (along its ray) that
-        verifies best (mode "none" keeps the input poses as they are).
+        With ``config.depth_search`` each hypothesis refined by mode "rgb" then takes the depth (along its
+        ray) that verifies best (rgbd's ICP measures depth; mode "none" keeps the input poses as they are).
     Returns:
         Selection. A hypothesis whose refinement failed keeps its input pose and flag and competes with
         its verification score like the others.
@@ -137,7 +137,7 @@ def refine_and_select(
         refined.R = torch.where(worse[:, None, None], flat_R, refined.R)
         refined.t = torch.where(worse[:, None], flat_t, refined.t)
         score = torch.maximum(score, input_score)
-    if config.depth_search and mode != "none":
+    if config.depth_search and mode == "rgb":  # ICP measures depth itself
         refined.t, score = best_verified_depth(refined.R, refined.t, score, scores,
                                                depth_factors(config.depth_search, config.depth_step))
     pool_R, pool_t = refined.R.reshape(n, p, 3, 3), refined.t.reshape(n, p, 3)

@@ -74,7 +74,7 @@ def test_depth_search_takes_each_pose_to_the_depth_that_verifies_best(make_scene
     torch.testing.assert_close(after, scores(R, found_t))
 
 
-def test_depth_search_refines_the_refined_poses_only(make_scene, refine_templates):
+def test_depth_search_follows_rgb_refinement_only(make_scene, refine_templates):
     rng = np.random.default_rng(22)
     scene = make_scene(rng, 9)
     R, t = perturb(rng, scene.R, scene.t, 3)
@@ -87,6 +87,9 @@ def test_depth_search_refines_the_refined_poses_only(make_scene, refine_template
     unrefined = RefineConfig(mode="none", depth_search=0.15)
     kept = refine_and_select(scene.image, K, *pools, [9], refine_templates, unrefined)
     torch.testing.assert_close(kept.pool_t, pools[1])
+    icp = [refine_and_select(scene.image, K, *pools, [9], refine_templates, RefineConfig(mode="rgbd", depth_search=d),
+                             depth=scene.depth) for d in (0.0, 0.15)]
+    torch.testing.assert_close(icp[0].pool_t, icp[1].pool_t)  # ICP measures depth: no search
 
 
 def test_depth_factors_are_symmetric_about_one():
