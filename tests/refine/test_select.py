@@ -82,8 +82,10 @@ def test_depth_search_follows_rgb_refinement_only(make_scene, refine_templates):
     pools = (torch.as_tensor(R)[None], torch.as_tensor(t)[None])
     off, on = RefineConfig(mode="rgb", depth_search=0.0), RefineConfig(mode="rgb", depth_search=0.15)
     plain, searched = (refine_and_select(scene.image, K, *pools, [9], refine_templates, c) for c in (off, on))
-    assert (searched.pool_score >= plain.pool_score).all()
-    torch.testing.assert_close(searched.pool_R, plain.pool_R)  # only depth moves
+    assert (searched.pool_score >= plain.pool_score).all() and (searched.pool_score > plain.pool_score).any()
+    torch.testing.assert_close(searched.pool_R, plain.pool_R)  # only depth moves, along each ray
+    torch.testing.assert_close(searched.pool_t / searched.pool_t[..., 2:], plain.pool_t / plain.pool_t[..., 2:])
+    assert not torch.allclose(searched.pool_t, plain.pool_t)
     unrefined = RefineConfig(mode="none", depth_search=0.15)
     kept = refine_and_select(scene.image, K, *pools, [9], refine_templates, unrefined)
     torch.testing.assert_close(kept.pool_t, pools[1])
