@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import defaultdict
 from collections.abc import Mapping
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ from tqdm import tqdm
 
 from ssd6d.data.bop import load_frames, write_detections_json, write_results_csv
 from ssd6d.eval.report import evaluate_results
+from ssd6d.eval.stages import StageObject, frame_stages
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer import DecoderConfig, Detector
 from ssd6d.infer.detections import Detections, select
@@ -83,15 +85,27 @@ def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: Ref
     """Detections of one (H, W, 3) uint8 image with intrinsics K (3, 3); with ``refine.mode`` "rgb" or "rgbd"
     every hypothesis of every pool is refined and verified (``ssd6d.refine``, against ``templates``) and
     each detection keeps its best-verified one (``depth`` (H, W) metres for "rgbd")."""
+    return detect_stages(detector, rgb, K, refine, templates, depth)[1]
+
+
+def detect_stages(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: RefineConfig = RefineConfig("none"),
+                  templates: Templates | None = None,
+                  depth: torch.Tensor | None = None) -> tuple[Detections, Detections]:
+    """``detect_image``'s detections before and after refinement, ``(network, refined)``: the same detections in
+    the same order (rescored, when ``refine.rescore``, in both). ``network`` holds the pools as decoded (best:
+    the highest p(view) * p(in-plane)), ``refined`` the refined pools (best: verification's choice); for mode
+    "none" both are the network's."""
     image = torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0
-    (detections,) = detector.detect(image[None], torch.as_tensor(K, dtype=torch.float32))
-    if refine.mode == "none" or len(detections) == 0:
-        return detections
-    selection = refine_and_select(image, torch.as_tensor(K), detections.pool_R, detections.pool_t,
-                                  detections.obj_ids.tolist(), templates, refine, depth=depth)
-    refined = replace(detections, pool_R=selection.pool_R.to(detections.pool_R.dtype),
-                      pool_t=selection.pool_t.to(detections.pool_t.dtype), best=selection.index)
-    return rescored(refined, selection.score) if refine.rescore else refined
+    (network,) = detector.detect(image[None], torch.as_tensor(K, dtype=torch.float32))
+    if refine.mode == "none" or len(network) == 0:
+        return network, network
+    selection = refine_and_select(image, torch.as_tensor(K), network.pool_R, network.pool_t,
+                                  network.obj_ids.tolist(), templates, refine, depth=depth)
+    refined = replace(network, pool_R=selection.pool_R.to(network.pool_R.dtype),
+                      pool_t=selection.pool_t.to(network.pool_t.dtype), best=selection.index)
+    if refine.rescore:  # the same stable sort of the same scores: both keep one order
+        return rescored(network, selection.score), rescored(refined, selection.score)
+    return network, refined
 
 
 def rescored(detections: Detections, pose_scores: torch.Tensor) -> Detections:
@@ -125,6 +139,31 @@ def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig
             picture = draw_detections(rgb, detections, frame.K, models, renderer)
             write_png(Path(overlay_dir) / f"{frame.scene_id:06d}_{frame.im_id:06d}.png", picture)
     return estimates, renderer, seconds
+
+
+def diagnose_frames(detector: Detector, models: dict, frames, targets, refine: RefineConfig = RefineConfig("none"),
+                    eval_models: dict | None = None) -> tuple[list, list]:
+    """The stage report's records (``ssd6d.eval.stages.TargetStages``) of BOP ``frames`` for ``targets``
+    (test_targets_bop19.json records): each frame detected and refined as ``detect_frames`` does, the errors
+    computed on ``eval_models`` (default ``models``; BOP's models_eval/ where there is one). Returns (records,
+    per-frame pools: ``{"scene_id", "im_id", "network", "refined"}`` with each Detections' fields as tensors,
+    for offline re-verification)."""
+    templates = refine_templates(models, refine)
+    objects = {i: StageObject.of(m) for i, m in (eval_models or models).items()}
+    by_frame = defaultdict(list)
+    for target in targets:
+        by_frame[(int(target["scene_id"]), int(target["im_id"]))].append(target)
+    records, pools = [], []
+    for frame in tqdm([f for f in frames if (f.scene_id, f.im_id) in by_frame], desc="diagnose", unit="img"):
+        rgb = (frame.read_rgb().permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        depth = frame.read_depth() if refine.mode == "rgbd" else None
+        network, refined = detect_stages(detector, rgb, frame.K, refine, templates, depth)
+        records += frame_stages(frame, by_frame[(frame.scene_id, frame.im_id)], network, refined, objects,
+                                rgb.shape[1])
+        pools.append({"scene_id": frame.scene_id, "im_id": frame.im_id,
+                      "network": {f.name: getattr(network, f.name) for f in fields(Detections)},
+                      "refined": {f.name: getattr(refined, f.name) for f in fields(Detections)}})
+    return records, pools
 
 
 def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Mapping | None, split: str = "test",

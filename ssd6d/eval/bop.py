@@ -357,7 +357,7 @@ def _kept_estimates(estimates, targets, n_top: int) -> dict[tuple[int, int, int]
     return kept
 
 
-def _gt_valid(instances, inst_count: int, visib_gt_min: float, where: tuple) -> np.ndarray:
+def valid_gt_mask(instances, inst_count: int, visib_gt_min: float, where: tuple) -> np.ndarray:
     visib = [_get(g, "visib_fract") for g in instances]
     if any(v is None for v in visib):
         raise ValueError(f"(scene, im, obj) = {where}: GT without visib_fract (scene_gt_info.json missing?)")
@@ -400,7 +400,7 @@ def _pair_estimates_with_gt(kept, targets, frame_of, visib_gt_min) -> tuple[list
         key = (int(_get(target, "scene_id")), int(_get(target, "im_id")), int(_get(target, "obj_id")))
         instances = [g for g in _get(frame_of[key[:2]], "instances") if int(_get(g, "obj_id")) == key[2]]
         ests = kept[key]
-        gt_valid = _gt_valid(instances, int(_get(target, "inst_count")), visib_gt_min, key)
+        gt_valid = valid_gt_mask(instances, int(_get(target, "inst_count")), visib_gt_min, key)
         scores = np.array([float(_get(e, "score")) for e in ests])
         E, G = len(ests), len(instances)
         # Without estimates or GT nothing can match: placeholders keep the shapes consistent.

@@ -96,3 +96,23 @@ def plot_error_histogram(errors: Mapping[str, Sequence], path, xlabel: str, bins
     ax.set(xlabel=xlabel, ylabel="count", title=title or "error histogram")
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def plot_stage_recall(curves: Mapping[str, Mapping[str, Sequence]], thresholds: Mapping[str, Sequence], path,
+                      title: str = "") -> Path:
+    """Recall against threshold, one panel per metric (``{metric: {stage: recall}}``, ``{metric: thresholds}``;
+    MSSD thresholds as fractions of the diameter, MSPD in px) and one curve per stage."""
+    if not curves:
+        raise ValueError("nothing to plot: no stage curves given")
+    fig = Figure(figsize=(4.2 * len(curves), 3.8), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(curves), squeeze=False)[0]
+    labels = {"mssd": "MSSD threshold (fraction of diameter)", "mspd": "MSPD threshold (px at 640 width)"}
+    for ax, (metric, stages) in zip(axes, curves.items()):
+        for stage, recall in _curves(stages, "recall curves").items():
+            ax.plot(thresholds[metric], recall, marker="o", ms=3, label=f"{stage} ({np.mean(recall):.3f})")
+        ax.set(xlabel=labels.get(metric, metric), ylabel="recall", ylim=(0, 1.02))
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=7, title="stage (approx. AR)", title_fontsize=7)
+    fig.suptitle(title or "pose recall by stage", fontsize=10)
+    return _save(fig, path)
