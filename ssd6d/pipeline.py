@@ -102,7 +102,8 @@ def detect_stages(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: Re
     selection = refine_and_select(image, torch.as_tensor(K), network.pool_R, network.pool_t,
                                   network.obj_ids.tolist(), templates, refine, depth=depth)
     refined = replace(network, pool_R=selection.pool_R.to(network.pool_R.dtype),
-                      pool_t=selection.pool_t.to(network.pool_t.dtype), best=selection.index)
+                      pool_t=selection.pool_t.to(network.pool_t.dtype),
+                      pool_scores=network.pool_scores.gather(1, selection.kept), best=selection.index)
     if refine.rescore:  # the same stable sort of the same scores: both keep one order
         return rescored(network, selection.score), rescored(refined, selection.score)
     return network, refined

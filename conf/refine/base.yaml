@@ -6,6 +6,8 @@ keep_input: true         # score the input poses too; keep a refined pose only w
 rescore: false           # score each detection by network score x its chosen pose's verification score
 depth_search: 0.15       # after rgb refinement, scale each pose's depth by 1 +- this (along its ray) to the
 depth_step: 0.01         # best-verified factor, depth_step apart; 0 = off (synthetic LM-O: AR_MSSD 0.343 -> 0.392)
+preselect: 0             # refine only the k best-verified hypotheses of each pool (0 = all): a wide pool, cheaply
+preselect_depth_step: 0.05  # their verification at the best depth of 1 +- depth_search in these steps
 edge_sigma: 1.0
 max_depth_jump: 0.01
 cache_dir: ~/.cache/ssd6d  # contour/surface templates (null = no cache)

@@ -144,7 +144,7 @@ def _stage_errors(gt, d: int | None, network: Detections, refined: Detections, o
     R = torch.cat([network.pool_R[d], refined.pool_R[d]]).double()  # (2P, 3, 3)
     t = torch.cat([network.pool_t[d], refined.pool_t[d]]).double()
     R_gt, t_gt = (torch.as_tensor(x, dtype=torch.float64)[None].expand(len(R), *np.shape(x)) for x in (gt.R, gt.t))
-    P, top, chosen = network.pool_R.shape[1], int(network.best[d]), int(refined.best[d])
+    P, top, chosen = network.pool_R.shape[1], int(network.best[d]), int(refined.best[d])  # refined may hold fewer
     errors = {}
     for name, values in (("mssd", mssd(R, t, R_gt, t_gt, obj.points, obj.symmetries) / obj.diameter),
                          ("mspd", mspd(R, t, R_gt, t_gt, K, obj.points, obj.symmetries) * 640.0 / width)):

@@ -79,7 +79,12 @@ class RefineConfig:
     position kept) by every factor in 1 +- depth_search, depth_step apart, and keeps the one that verifies
     best (0: off; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes). A contour pins depth
     down least of all, and the verification score, sharp at the true outline, resolves it better than the
-    refinement's edge search does. edge_sigma:
+    refinement's edge search does. preselect: refine only the k best-verified hypotheses of each pool
+    (0: all of them), each verified as it is at the best of a coarse depth search (1 +- depth_search in
+    preselect_depth_step steps): scoring is cheap and refining is not, so a wide pool (every in-plane bin,
+    more views) is searched for the price of a narrow one (on 40 held-out synthetic LM-O scenes, the shipped
+    checkpoint's 25 x 7 pool with preselect 36 against its 12 x 3: chosen approx. AR_MSSD 0.385 against 0.380;
+    preselect 12: 0.344, a third of the refinement). edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
     more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
     rebuilt every time)."""
@@ -90,6 +95,8 @@ class RefineConfig:
     rescore: bool = False
     depth_search: float = 0.15
     depth_step: float = 0.01
+    preselect: int = 0
+    preselect_depth_step: float = 0.05
     edge_sigma: float = 1.0
     max_depth_jump: float = 0.01
     cache_dir: str | None = str(DEFAULT_CACHE_DIR)
@@ -103,6 +110,9 @@ class RefineConfig:
             raise ValueError(f"refine mode must be one of {REFINE_MODES}, got {self.mode!r}")
         if self.verify is not None and self.verify not in VERIFY_MODES:
             raise ValueError(f"refine.verify must be one of {VERIFY_MODES} or null, got {self.verify!r}")
+        if self.preselect < 0 or self.preselect_depth_step <= 0.0:
+            raise ValueError(f"refine.preselect must be >= 0 and preselect_depth_step > 0, got {self.preselect}, "
+                             f"{self.preselect_depth_step}")
         if not 0.0 <= self.depth_search < 1.0 or self.depth_step <= 0.0:
             raise ValueError(f"refine.depth_search must be in [0, 1) and depth_step > 0, got {self.depth_search}, "
                              f"{self.depth_step}")

@@ -29,6 +29,8 @@ class Selection:
     R: (N, 3, 3), t: (N, 3) metres, score: (N,) float64 verification score, index: (N,) long index of the
     chosen hypothesis in the pool, status: (N,) long ``RefineStatus`` of the chosen one.
     pool_R: (N, P, 3, 3), pool_t: (N, P, 3), pool_score: (N, P), pool_status: (N, P): all refined ones.
+    kept: (N, P) long, which input hypothesis each refined one comes from (``preselect`` keeps the best
+    verified P of a larger input pool; without it, 0 ... P - 1).
     """
 
     R: Tensor
@@ -40,6 +42,7 @@ class Selection:
     pool_t: Tensor
     pool_score: Tensor
     pool_status: Tensor
+    kept: Tensor
 
 
 def _check_pool(R, t, obj_ids) -> tuple[Tensor, Tensor, list[int]]:
@@ -107,8 +110,6 @@ def refine_and_select(
         raise ValueError(f"refine mode {mode!r}, verify {verify!r} needs a depth map, got depth=None")
     R, t, obj_ids = _check_pool(R, t, obj_ids)
     n, p = R.shape[:2]
-    flat_ids = [obj_id for obj_id in obj_ids for _ in range(p)]
-    flat_R, flat_t = R.reshape(n * p, 3, 3), t.reshape(n * p, 3)
     image = check_image(image)
     # the scene's edges and depth surface are computed once and shared by refinement and both verifications
     edges = image_edges(image, config.edge_sigma) if "rgb" in (mode, verify) else None
@@ -116,6 +117,19 @@ def refine_and_select(
     if "rgbd" in (mode, verify):
         depth = check_depth(depth)
         scene = scene_surface(depth, torch.as_tensor(K, dtype=torch.float64).reshape(3, 3), config.max_depth_jump)
+
+    def scores(R_: Tensor, t_: Tensor) -> Tensor:
+        ids = [obj_id for obj_id in obj_ids for _ in range(len(R_) // max(n, 1))]  # the pool, or its preselection
+        if verify == "rgb":
+            return verify_rgb(image, K, R_, t_, ids, templates, config.scores, edges=edges)
+        return verify_rgbd(depth, K, R_, t_, ids, templates, config.scores, config.max_depth_jump, scene)
+
+    kept = torch.arange(p).expand(n, p)
+    if mode != "none" and 0 < config.preselect < p:
+        R, t, kept = preselected(R, t, scores, config)
+        p = config.preselect
+    flat_ids = [obj_id for obj_id in obj_ids for _ in range(p)]
+    flat_R, flat_t = R.reshape(n * p, 3, 3), t.reshape(n * p, 3)
     if mode == "rgb":
         refined = refine_rgb(image, K, flat_R, flat_t, flat_ids, templates, config.rgb, edges=edges)
     elif mode == "rgbd":
@@ -124,11 +138,6 @@ def refine_and_select(
     else:
         zeros = torch.zeros(n * p, dtype=torch.long)
         refined = RefineResult(flat_R, flat_t, zeros + RefineStatus.OK, zeros, zeros.double())
-
-    def scores(R_: Tensor, t_: Tensor) -> Tensor:
-        if verify == "rgb":
-            return verify_rgb(image, K, R_, t_, flat_ids, templates, config.scores, edges=edges)
-        return verify_rgbd(depth, K, R_, t_, flat_ids, templates, config.scores, config.max_depth_jump, scene)
 
     score = scores(refined.R, refined.t)
     if config.keep_input and mode != "none":
@@ -144,14 +153,22 @@ def refine_and_select(
     pool_score, pool_status = score.reshape(n, p), refined.status.reshape(n, p)
     index = pool_score.argmax(1)
     rows = torch.arange(n)
-    return Selection(
-        pool_R[rows, index],
-        pool_t[rows, index],
-        pool_score[rows, index],
-        index,
-        pool_status[rows, index],
-        pool_R,
-        pool_t,
-        pool_score,
-        pool_status,
-    )
+    return Selection(pool_R[rows, index], pool_t[rows, index], pool_score[rows, index], index,
+                     pool_status[rows, index], pool_R, pool_t, pool_score, pool_status, kept)
+
+
+def preselected(R: Tensor, t: Tensor, scores, config: RefineConfig) -> tuple[Tensor, Tensor, Tensor]:
+    """The ``config.preselect`` hypotheses of each detection's pool R (N, P, 3, 3), t (N, P, 3) that verify
+    best as they are (``scores(R (M, 3, 3), t (M, 3)) -> (M,)``), each at its best-verified depth of a coarse
+    search (1 +- depth_search in ``preselect_depth_step`` steps; a box's depth is off by ~10 %, and an outline
+    at the wrong scale scores low whatever its rotation). Returns R, t (N, k, ...) (t at that depth, so the
+    refinement starts there) and kept (N, k) long indices into P, best first."""
+    n, p = R.shape[:2]
+    flat_R, flat_t = R.reshape(n * p, 3, 3), t.reshape(n * p, 3)
+    score = scores(flat_R, flat_t)
+    if config.depth_search:
+        flat_t, score = best_verified_depth(flat_R, flat_t, score, scores,
+                                            depth_factors(config.depth_search, config.preselect_depth_step))
+    kept = score.reshape(n, p).topk(config.preselect, dim=1).indices
+    rows = torch.arange(n)[:, None]
+    return R[rows, kept], flat_t.reshape(n, p, 3)[rows, kept], kept

@@ -99,3 +99,32 @@ def test_depth_factors_are_symmetric_about_one():
                                                                         dtype=torch.float64))
     with pytest.raises(ValueError, match="depth_search must be in"):
         RefineConfig(depth_search=-0.1)
+
+
+def test_preselect_refines_only_the_best_verified_hypotheses_of_a_wide_pool(make_scene, refine_templates,
+                                                                            eval_models):
+    """A pool of 6: the true pose turned 6 degrees and pushed 10 % deeper, and five hopeless ones (turned 90
+    degrees or more). preselect=2 keeps the good one (found at its depth by the coarse search), refines 2."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(22)
+    scene = make_scene(rng, 9)
+    R_true, t_true = torch.as_tensor(scene.R), torch.as_tensor(scene.t)
+    turn = lambda deg, axis: torch.as_tensor(Rotation.from_rotvec(np.radians(deg) * np.eye(3)[axis]).as_matrix())
+    rotations = [turn(deg, axis) @ R_true for deg, axis in ((90, 0), (120, 1), (180, 2), (100, 2), (150, 0))]
+    good = 4
+    rotations.insert(good, turn(6, 1) @ R_true)
+    R = torch.stack(rotations)[None]
+    t = (t_true * 1.1).expand(1, 6, 3).clone()
+    config = RefineConfig(mode="rgb", preselect=2)
+    selection = refine_and_select(scene.image, K, R, t, [9], refine_templates, config)
+    assert selection.pool_R.shape == (1, 2, 3, 3) and selection.kept.shape == (1, 2)
+    assert selection.kept[0, selection.index[0]] == good
+    points = eval_models[9].mesh.vertices
+    error = add(selection.R, selection.t, scene.R, scene.t, points)
+    assert error[0] < 0.3 * add(R[0, good:good + 1], t[0, good:good + 1], scene.R, scene.t, points)[0]
+    # without preselection every hypothesis is refined and kept points at each
+    whole = refine_and_select(scene.image, K, R, t, [9], refine_templates, RefineConfig(mode="rgb"))
+    assert whole.pool_R.shape == (1, 6, 3, 3) and whole.kept.tolist() == [list(range(6))]
+    with pytest.raises(ValueError, match="preselect"):
+        RefineConfig(preselect=-1)
