@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 
+from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
 from ssd6d.refine.edges import image_edges
