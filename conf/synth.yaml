@@ -29,6 +29,9 @@ scene:
   min_visib_fract: 0.3
   min_visib_pixels: 50
   border_margin: 0.05
+  max_distractors: 0     # 0..N textured clutter shapes per scene (unlabelled; they occlude and are occluded)
+  distractor_size: [0.04, 0.15]   # their largest side, metres
+  photometric: false     # the training's photometric augmentation (conf/augment/photometric's defaults)
 
 hydra:
   run:

@@ -20,7 +20,8 @@ def main(cfg: DictConfig) -> str:
     obj_ids = OmegaConf.to_container(cfg.obj_ids) if cfg.obj_ids is not None else None
     models = load_models(root, cfg.models_subdir, obj_ids)
     backgrounds = BackgroundPool(to_absolute_path(cfg.backgrounds) if cfg.backgrounds else None)
-    scene_config = instantiate(cfg.scene, distance_range=tuple(cfg.scene.distance_range), _convert_="all")
+    scene_config = instantiate(cfg.scene, distance_range=tuple(cfg.scene.distance_range),
+                               distractor_size=tuple(cfg.scene.distractor_size), _convert_="all")
     generator = SceneGenerator(models, scene_config, backgrounds)
     out = write_synthetic_dataset(
         to_absolute_path(cfg.out_dir), generator, cfg.num_images, seed=cfg.seed, workers=cfg.workers,

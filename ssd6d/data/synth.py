@@ -6,7 +6,10 @@ uniform on the configured view sphere (upper hemisphere by default) and its in-p
 the binned range; the centre lies anywhere in the image, the distance uniform in a range; the pose is
 ``R = R_ray(t) @ R_rel``. So every instance's ray-relative (view, in-plane) label, the one
 ``ssd6d.data.dataset.PoseLabeler`` gives, is in range at ``config.views.level``. Scenes are rendered with random
-light over a random background crop. Every kept instance carries its full and visible boxes (xyxy pixels)
+light over a random background crop; optionally (``max_distractors``) among textured clutter shapes that hide the
+objects and are hidden by them, and (``photometric``) under the training's photometric randomization
+(``ssd6d.data.augment.PhotometricAugment``: colour shifts, gamma, blur, noise, JPEG), so that held-out scenes
+are not judged on clean renders. Every kept instance carries its full and visible boxes (xyxy pixels)
 and its visible fraction; instances below ``min_visib_fract`` are dropped and the scene is rendered again
 without them, so no unlabelled object is left in the image.
 
@@ -29,6 +32,7 @@ import trimesh
 
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
+from ssd6d.data.textures import procedural_textures
 from ssd6d.geometry.camera import backproject_points, project_points, transform_points
 from ssd6d.geometry.rotation import nearest_view_inplane, ray_rotation, rotation_from_view_inplane
 from ssd6d.geometry.views import ViewConfig
@@ -68,9 +72,19 @@ class SceneConfig:
     # The object's centre is sampled within this margin (fraction of the image) around the image,
     # so objects cut by the border appear too.
     border_margin: float = 0.05
+    # Clutter: 0..max_distractors textured shapes (boxes, cylinders, ellipsoids, capsules; largest side in
+    # distractor_size metres), each beside a random object and mostly in front of it (as on LM-O's crowded
+    # tabletops): they occlude and are occluded, and are not labelled.
+    max_distractors: int = 0
+    distractor_size: tuple[float, float] = (0.04, 0.15)
+    photometric: bool = False  # the training's photometric augmentation on each image (seeded per scene)
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
+        lo, hi = self.distractor_size
+        if self.max_distractors < 0 or not 0 < lo <= hi:
+            raise ValueError(f"need max_distractors >= 0 and 0 < distractor_size[0] <= [1] metres, got "
+                             f"{self.max_distractors}, {self.distractor_size}")
         object.__setattr__(self, "views", ViewConfig.of(self.views))  # a conf/views mapping is accepted
 
 
@@ -127,6 +141,41 @@ def sample_poses(rng: np.random.Generator, n: int, config: SceneConfig, K: np.nd
     return ray_rotation(torch.from_numpy(t)).numpy() @ R_rel, t
 
 
+DISTRACTOR_ID = 1_000_000  # renderer ids of the distractor meshes start here, beyond any dataset's objects
+DISTRACTOR_MESHES = 16
+
+
+def distractor_meshes(count: int, size_range: tuple[float, float], seed: int = 0) -> list[trimesh.Trimesh]:
+    """``count`` clutter meshes (boxes, cylinders, ellipsoids, capsules in turn; largest side uniform in
+    ``size_range`` metres), vertex-coloured with ``ssd6d.data.textures.procedural_textures`` wrapped around
+    them (a spherical map of each vertex's direction from the centre). Deterministic in ``seed``."""
+    rng = np.random.default_rng(seed)
+    textures = procedural_textures(torch.Generator().manual_seed(seed), count, 64).permute(0, 2, 3, 1).numpy()
+    meshes = []
+    for i in range(count):
+        kind = i % 4
+        if kind == 0:
+            mesh = trimesh.creation.box(extents=rng.uniform(0.3, 1.0, 3))
+        elif kind == 1:
+            mesh = trimesh.creation.cylinder(radius=rng.uniform(0.15, 0.5), height=rng.uniform(0.4, 1.0), sections=32)
+        elif kind == 2:
+            mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+            mesh.apply_scale(rng.uniform(0.4, 1.0, 3))
+        else:
+            mesh = trimesh.creation.capsule(height=rng.uniform(0.3, 0.8), radius=rng.uniform(0.15, 0.35))
+        mesh = mesh.subdivide_to_size(max_edge=0.05 * float(mesh.extents.max()))  # vertices to carry colour
+        mesh.apply_scale(rng.uniform(*size_range) / float(mesh.extents.max()))
+        mesh.apply_translation(-mesh.bounds.mean(0))
+        d = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True).clip(1e-9)
+        u = ((np.arctan2(d[:, 1], d[:, 0]) / (2 * np.pi) + 0.5) * 63).astype(int)
+        v = (np.arccos(d[:, 2].clip(-1, 1)) / np.pi * 63).astype(int)
+        colours = (textures[i][v, u] * 255).round().astype(np.uint8)
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.concatenate(
+            [colours, np.full((len(colours), 1), 255, np.uint8)], axis=1))
+        meshes.append(mesh)
+    return meshes
+
+
 def _box_of_mask(mask: np.ndarray) -> np.ndarray:
     """Tight xyxy box (pixel edges: x2 = last column + 1) of a boolean (H, W) mask."""
     ys, xs = np.nonzero(mask)
@@ -158,6 +207,7 @@ class SceneGenerator:
         self._renderer = None
         self._renderer_pid = None
         self._surface_samples: dict[int, np.ndarray] = {}
+        self._photometric = None
 
     def _check_objects_can_be_visible(self) -> None:
         """ValueError when no instance could ever keep ``min_visib_pixels``: every scene would come out empty.
@@ -181,6 +231,9 @@ class SceneGenerator:
 
         if self._renderer is None or self._renderer_pid != os.getpid():
             meshes = {i: m.mesh for i, m in self.models.items()}
+            if self.config.max_distractors:
+                meshes.update((DISTRACTOR_ID + i, mesh) for i, mesh in enumerate(
+                    distractor_meshes(DISTRACTOR_MESHES, self.config.distractor_size)))
             self._renderer = Renderer(meshes, self.config.width, self.config.height)
             self._renderer_pid = os.getpid()
         return self._renderer
@@ -201,23 +254,27 @@ class SceneGenerator:
         R, t = sample_poses(rng, n, cfg, self.K)
         light = random_light(rng)
         background = self.backgrounds.sample(rng, cfg.width, cfg.height)
+        clutter = self._distractors(rng, t)  # draws nothing without distractors: older streams stay as they were
 
-        result = self.renderer.render(obj_ids, R, t, self.K, light=light)
-        visib_fract = self._visible_fraction(obj_ids, R, t, result.masks_full, result.masks_visib)
+        result = self._render(obj_ids, R, t, light, clutter)
+        visib_fract = self._visible_fraction(obj_ids, R, t, result.masks_full[:n], result.masks_visib[:n])
         keep = (visib_fract >= cfg.min_visib_fract) & (
-            result.masks_visib.reshape(n, -1).sum(1) >= cfg.min_visib_pixels
+            result.masks_visib[:n].reshape(n, -1).sum(1) >= cfg.min_visib_pixels
         )
         if not keep.all():  # re-render without the dropped ones, so nothing unlabelled stays in the image
             obj_ids = [o for o, k in zip(obj_ids, keep) if k]
             R, t, visib_fract = R[keep], t[keep], visib_fract[keep]
-            result = self.renderer.render(obj_ids, R, t, self.K, light=light) if obj_ids else None
+            result = self._render(obj_ids, R, t, light, clutter) if obj_ids else None
             if result is not None:  # removing occluders only uncovers: recount
-                visib_fract = self._visible_fraction(obj_ids, R, t, result.masks_full, result.masks_visib)
+                m = len(obj_ids)
+                visib_fract = self._visible_fraction(obj_ids, R, t, result.masks_full[:m], result.masks_visib[:m])
 
         if result is None:
-            return SynthScene(background, np.zeros((cfg.height, cfg.width), np.float32), self.K, ())
+            return SynthScene(self._photometric_jitter(rng, background),
+                              np.zeros((cfg.height, cfg.width), np.float32), self.K, ())
         foreground = result.depth > 0
         rgb = np.where(foreground[..., None], np.clip(result.rgb * 255 + 0.5, 0, 255), background)
+        rgb = self._photometric_jitter(rng, rgb.astype(np.uint8))
         instances = tuple(
             GtInstance(
                 obj_id=obj_id,
@@ -230,6 +287,38 @@ class SceneGenerator:
             for i, obj_id in enumerate(obj_ids)
         )
         return SynthScene(rgb.astype(np.uint8), result.depth.astype(np.float32), self.K, instances)
+
+    def _distractors(self, rng: np.random.Generator, t_objects: np.ndarray) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """(renderer ids, R (D, 3, 3), t (D, 3)) of this scene's 0..max_distractors clutter shapes: each one
+        within ~10 cm sideways of a random object of ``t_objects`` (N, 3), at 0.75..1.05 of its depth."""
+        cfg = self.config
+        if not cfg.max_distractors:
+            return [], np.zeros((0, 3, 3)), np.zeros((0, 3))
+        count = int(rng.integers(0, cfg.max_distractors + 1))
+        ids = [DISTRACTOR_ID + int(i) for i in rng.integers(DISTRACTOR_MESHES, size=count)]
+        R = sample_poses(rng, count, cfg, self.K)[0]
+        near = t_objects[rng.integers(len(t_objects), size=count)]
+        t = near * rng.uniform(0.75, 1.05, size=(count, 1)) + np.pad(rng.normal(0.0, 0.06, (count, 2)), ((0, 0), (0, 1)))
+        return ids, R, t
+
+    def _render(self, obj_ids, R, t, light, clutter):
+        """The objects (first) and the clutter rendered together, so that they occlude each other."""
+        ids, R_d, t_d = clutter
+        return self.renderer.render(list(obj_ids) + ids, np.concatenate([R, R_d]), np.concatenate([t, t_d]), self.K,
+                                    light=light)
+
+    def _photometric_jitter(self, rng: np.random.Generator, rgb: np.ndarray) -> np.ndarray:
+        """``rgb`` (H, W, 3) uint8 through the training's photometric augmentation when ``photometric`` (torch's
+        global generator, which it draws from, seeded from ``rng`` and restored)."""
+        if not self.config.photometric:
+            return rgb
+        from ssd6d.data.augment import PhotometricAugment
+
+        self._photometric = self._photometric or PhotometricAugment()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(rng.integers(2**31)))
+            image = self._photometric(torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255.0)[0]
+        return (image.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
 
     def _visible_fraction(self, obj_ids, R, t, masks_full, masks_visib) -> np.ndarray:
         """Visible fraction (N,) of each instance: unoccluded share of its in-image silhouette times the

@@ -256,3 +256,46 @@ def test_parallel_writer_matches_serial(generator, tmp_path):
     par, ser = _scene_files(tmp_path / "par"), _scene_files(tmp_path / "ser")
     assert par.keys() == ser.keys()
     assert all(par[k] == ser[k] for k in par if not k.endswith(".ply"))
+
+
+CLUTTER = SceneConfig(**{**CONFIG.__dict__, "max_distractors": 3, "distractor_size": (0.03, 0.06)})
+
+
+def test_distractors_hide_objects_are_unlabelled_and_leave_clean_streams_alone(generator):
+    """Rendered surface outside every object's box is clutter; some objects lose pixels to it."""
+    cluttered = SceneGenerator(toy_models(), CLUTTER)
+    unexplained, hidden = 0, 0
+    for index in range(12):
+        scene = cluttered.generate(3, index)
+        assert all(inst.obj_id in (1, 2) for inst in scene.instances)  # clutter is never labelled
+        labelled = np.zeros(scene.depth.shape, bool)
+        for inst in scene.instances:
+            x0, y0, x1, y1 = inst.bbox_obj.astype(int)
+            labelled[y0:y1, x0:x1] = True
+        unexplained += int(((scene.depth > 0) & ~labelled).sum())  # rendered surface outside every object box
+        hidden += sum(inst.visib_fract < 0.99 for inst in scene.instances)
+    assert unexplained > 0 and hidden > 0
+    # without distractors the stream is the one it always was
+    again = SceneGenerator(toy_models(), CONFIG).generate(3, 5)
+    np.testing.assert_array_equal(again.rgb, generator.generate(3, 5).rgb)
+
+
+def test_photometric_scenes_are_jittered_deterministically(generator):
+    jittered = SceneGenerator(toy_models(), SceneConfig(**{**CONFIG.__dict__, "photometric": True}))
+    a, b, plain = jittered.generate(4, 1), jittered.generate(4, 1), generator.generate(4, 1)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    assert np.abs(a.rgb.astype(int) - plain.rgb).mean() > 1.0
+    np.testing.assert_array_equal(a.depth, plain.depth)  # the geometry and labels are untouched
+    assert [i.obj_id for i in a.instances] == [i.obj_id for i in plain.instances]
+    torch.manual_seed(7)
+    before = torch.rand(3)
+    torch.manual_seed(7)
+    jittered.generate(4, 2)
+    torch.testing.assert_close(torch.rand(3), before)  # torch's global generator is left as it was
+
+
+def test_distractor_settings_are_checked():
+    with pytest.raises(ValueError, match="max_distractors"):
+        SceneConfig(max_distractors=-1)
+    with pytest.raises(ValueError, match="distractor_size"):
+        SceneConfig(distractor_size=(0.1, 0.05))
