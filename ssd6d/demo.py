@@ -5,14 +5,15 @@
 2. renders held-out synthetic test scenes (another seed) as a BOP ``test`` split, at LM-O's camera size
    (``demo.test_width`` x ``demo.test_height``, 640 x 480; training scenes are 160 x 120 for speed);
 3. detects, refines (RGB contours) and verifies every hypothesis pool, writing ``results.csv`` and overlays;
-4. evaluates (``ssd6d.eval.report``) and prints the metrics table;
+4. evaluates (``ssd6d.eval.report``) and prints the metrics table and the stage table (``ssd6d.eval.stages``:
+   the network's top pose, the pool's best, the chosen pose, the refined pool's best);
 5. runs the shipped LM-O checkpoint (``checkpoint=lmo``, ``conf/exp/lmo_cpu.yaml``) on three real LM-O frames
    shipped in ``ssd6d/assets/lmo_frames`` (CC BY-SA 4.0, see its ATTRIBUTION.md), decoded and refined with
    the settings the checkpoint stores (as ``python -m ssd6d.detect checkpoint=lmo`` does), in the mode
    ``demo.real_frames.refine`` names, and prints their metrics: ``real_frames/`` (results.csv, overlays, eval/).
 
 Everything lands in one run directory: ``config.yaml``, ``tensorboard/``, ``checkpoints/``, ``test_data/``,
-``results.csv``, ``overlays/<scene>_<image>.png``, ``eval/`` (tables, metrics.json, plots). Arguments are Hydra overrides of
+``results.csv``, ``overlays/<scene>_<image>.png``, ``eval/`` (tables, metrics.json, plots, stages.md). Arguments are Hydra overrides of
 the training config with ``+exp=demo``, e.g. ``python -m ssd6d.demo train.steps=50 demo.test_images=8``.
 """
 
@@ -30,6 +31,7 @@ from omegaconf import OmegaConf
 from ssd6d.assets import LMO_FRAMES_ROOT
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.synth import write_synthetic_dataset
+from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d.pipeline import checkpoint_inference, test_checkpoint
@@ -71,6 +73,8 @@ def run_demo(overrides: list[str]) -> dict:
     report = test_checkpoint(run_dir / "checkpoints" / "best.pt", test_root, run_dir,
                              infer, "test", refine, DEMO_NAMES)
     print(report["markdown"])
+    if report["stages"]:
+        print(stage_summary(report["stages"]))
 
     real = cfg.demo.real_frames
     if real.checkpoint is not None:
@@ -81,6 +85,8 @@ def run_demo(overrides: list[str]) -> dict:
         real_report = test_checkpoint(real.checkpoint, LMO_FRAMES_ROOT, run_dir / "real_frames", None, "test",
                                       replace(RefineConfig.of(stored or refine), mode=real.refine))
         print(real_report["markdown"])
+        if real_report["stages"]:
+            print(stage_summary(real_report["stages"]))
         print(f"overlays of the real frames: {run_dir / 'real_frames' / 'overlays'}")
         report["real_frames"] = real_report
     print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min; everything is in {run_dir}")

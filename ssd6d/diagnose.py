@@ -23,7 +23,7 @@ from ssd6d.eval.report import dataset_targets
 from ssd6d.eval.stages import approx_ar, write_stage_report
 from ssd6d.io import atomic_path
 from ssd6d.model.checkpoint import resolve_checkpoint
-from ssd6d.pipeline import build_detector, diagnose_frames
+from ssd6d.pipeline import StageGatherer, build_detector, detect_frames, evaluation_models
 from ssd6d.refine import RefineConfig
 
 
@@ -38,8 +38,7 @@ def diagnose(cfg: DictConfig, typed: set[str] = frozenset()) -> dict:
     refine = RefineConfig.of(refine)
     models_root = root if (root / "models").is_dir() else None  # else the checkpoint's own meshes
     detector, meta, models = build_detector(checkpoint, infer, models_root, device=cfg.device)
-    subdir = cfg.models_subdir or ("models_eval" if (root / "models_eval").is_dir() else "models")
-    eval_models = load_models(root, subdir)
+    eval_models = load_models(root, cfg.models_subdir or evaluation_models(root))
     frames = load_frames(root, cfg.split)
     targets = [t for t in dataset_targets(root, frames) if t["obj_id"] in models]
     if cfg.max_images:
@@ -47,11 +46,13 @@ def diagnose(cfg: DictConfig, typed: set[str] = frozenset()) -> dict:
         targets = [t for t in targets if (t["scene_id"], t["im_id"]) in set(images)]
     print(f"decoding (score >= {infer['score_threshold']}, top {infer['top_k']}) and refinement ({refine.mode}) "
           f"from {source}; {len(targets)} targets")
-    records, pools = diagnose_frames(detector, models, frames, targets, refine, eval_models)
-    out_dir = Path(to_absolute_path(cfg.out_dir))
+    stages = StageGatherer(targets, eval_models)
+    images = {(t["scene_id"], t["im_id"]) for t in targets}
+    detect_frames(detector, models, [f for f in frames if (f.scene_id, f.im_id) in images], refine, stages=stages)
+    records, out_dir = stages.records, Path(to_absolute_path(cfg.out_dir))
     markdown = write_stage_report(records, out_dir, meta.get("names"), f"{Path(checkpoint).name}, refine={refine.mode}")
     with atomic_path(out_dir / "pools.pt") as tmp:
-        torch.save(pools, tmp)
+        torch.save(stages.pools, tmp)
     print(markdown)
     print(f"report: {out_dir}")
     return {"records": records, "markdown": markdown, "out_dir": out_dir}

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ssd6d.data.bop import load_frames, write_detections_json, write_results_csv
-from ssd6d.eval.report import evaluate_results
-from ssd6d.eval.stages import StageObject, frame_stages
+from ssd6d.data.bop import load_frames, load_models, write_detections_json, write_results_csv
+from ssd6d.eval.report import dataset_targets, evaluate_results
+from ssd6d.eval.stages import StageObject, frame_stages, write_stage_report
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer import DecoderConfig, Detector
 from ssd6d.infer.detections import Detections, select
@@ -116,25 +116,50 @@ def rescored(detections: Detections, pose_scores: torch.Tensor) -> Detections:
     return select(replace(detections, scores=scores), scores.argsort(descending=True, stable=True))
 
 
+class StageGatherer:
+    """What the stage report needs while ``detect_frames`` runs: the split's ``targets`` (BOP'19 records) and
+    the errors' ``models`` (BOP's models_eval/ where there is one). ``add`` turns one frame's detections
+    before and after refinement into ``records`` (``ssd6d.eval.stages.TargetStages``) and keeps the pools
+    (``{"scene_id", "im_id", "network", "refined"}``, each Detections' fields) for offline re-verification."""
+
+    def __init__(self, targets, models: dict):
+        self.objects = {i: StageObject.of(m) for i, m in models.items()}
+        self.targets = defaultdict(list)
+        for target in targets:
+            self.targets[(int(target["scene_id"]), int(target["im_id"]))].append(target)
+        self.records, self.pools = [], []
+
+    def add(self, frame, width: int, network: Detections, refined: Detections) -> None:
+        self.records += frame_stages(frame, self.targets.get((frame.scene_id, frame.im_id), []), network, refined,
+                                     self.objects, width)
+        self.pools.append({"scene_id": frame.scene_id, "im_id": frame.im_id,
+                           "network": {f.name: getattr(network, f.name) for f in fields(Detections)},
+                           "refined": {f.name: getattr(refined, f.name) for f in fields(Detections)}})
+
+
 def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig = RefineConfig("none"),
-                  overlay_dir=None, renderer=None, boxes: list | None = None) -> tuple[list, object, float]:
+                  overlay_dir=None, renderer=None, boxes: list | None = None,
+                  stages: StageGatherer | None = None) -> tuple[list, object, float]:
     """Pose estimates (BOP ``PoseEstimate``, best pose per detection) of BOP ``frames``; ``refine`` as in
     ``detect_image`` (depth from each frame for "rgbd"). Overlays go to ``overlay_dir/<im_id>.png`` when
     given. Returns the estimates, the renderer of the overlays (created on first need, reusable) and the
     seconds spent detecting and refining (image reading and overlays excluded). ``boxes``, when given, gets
-    each detection's network box appended (``ssd6d.data.bop.Detection2D``, in the estimates' order)."""
+    each detection's network box appended (``ssd6d.data.bop.Detection2D``, in the estimates' order);
+    ``stages``, when given, each frame's stage records."""
     templates = refine_templates(models, refine)
     estimates, seconds = [], 0.0
     for frame in tqdm(frames, desc="detect", unit="img"):
         rgb = (frame.read_rgb().permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         depth = frame.read_depth() if refine.mode == "rgbd" else None
         start = time.perf_counter()
-        detections = detect_image(detector, rgb, frame.K, refine, templates, depth)
+        network, detections = detect_stages(detector, rgb, frame.K, refine, templates, depth)
         elapsed = time.perf_counter() - start
         seconds += elapsed
         estimates += detections.to_pose_estimates(frame.scene_id, frame.im_id, elapsed)
         if boxes is not None:
             boxes += detections.to_detections_2d(frame.scene_id, frame.im_id, elapsed)
+        if stages is not None:
+            stages.add(frame, rgb.shape[1], network, detections)
         if overlay_dir is not None:
             renderer = renderer_for(renderer, models, rgb.shape[1], rgb.shape[0])
             picture = draw_detections(rgb, detections, frame.K, models, renderer)
@@ -142,54 +167,42 @@ def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig
     return estimates, renderer, seconds
 
 
-def diagnose_frames(detector: Detector, models: dict, frames, targets, refine: RefineConfig = RefineConfig("none"),
-                    eval_models: dict | None = None) -> tuple[list, list]:
-    """The stage report's records (``ssd6d.eval.stages.TargetStages``) of BOP ``frames`` for ``targets``
-    (test_targets_bop19.json records): each frame detected and refined as ``detect_frames`` does, the errors
-    computed on ``eval_models`` (default ``models``; BOP's models_eval/ where there is one). Returns (records,
-    per-frame pools: ``{"scene_id", "im_id", "network", "refined"}`` with each Detections' fields as tensors,
-    for offline re-verification)."""
-    templates = refine_templates(models, refine)
-    objects = {i: StageObject.of(m) for i, m in (eval_models or models).items()}
-    by_frame = defaultdict(list)
-    for target in targets:
-        by_frame[(int(target["scene_id"]), int(target["im_id"]))].append(target)
-    records, pools = [], []
-    for frame in tqdm([f for f in frames if (f.scene_id, f.im_id) in by_frame], desc="diagnose", unit="img"):
-        rgb = (frame.read_rgb().permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-        depth = frame.read_depth() if refine.mode == "rgbd" else None
-        network, refined = detect_stages(detector, rgb, frame.K, refine, templates, depth)
-        records += frame_stages(frame, by_frame[(frame.scene_id, frame.im_id)], network, refined, objects,
-                                rgb.shape[1])
-        pools.append({"scene_id": frame.scene_id, "im_id": frame.im_id,
-                      "network": {f.name: getattr(network, f.name) for f in fields(Detections)},
-                      "refined": {f.name: getattr(refined, f.name) for f in fields(Detections)}})
-    return records, pools
-
-
 def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Mapping | None, split: str = "test",
                     refine: RefineConfig | dict | str | None = None, names: dict[int, str] | None = None,
                     overlays: bool = True) -> dict:
     """Detect every frame of ``dataset_root/split`` with ``checkpoint`` (decoding as ``infer`` says, see
     ``build_detector``; refining as ``RefineConfig.of(refine)``); writes ``out_dir/results.csv``,
-    ``out_dir/detections.json`` (the network's 2D boxes), ``out_dir/overlays/`` and the evaluation report
-    ``out_dir/eval/`` (``ssd6d.eval.report``, whose dict it returns)."""
-    out_dir = Path(out_dir)
+    ``out_dir/detections.json`` (the network's 2D boxes), ``out_dir/overlays/``, the evaluation report
+    ``out_dir/eval/`` (``ssd6d.eval.report``) and the stage report ``out_dir/eval/stages.md`` (and its
+    ``targets.csv``, ``stage_recall.png``; ``ssd6d.eval.stages``). Returns the evaluation's dict with
+    ``stages`` (the records) and ``stages_markdown`` ("" without any valid target)."""
+    out_dir, root = Path(out_dir), Path(dataset_root)
     # the split's own models/ when it has them; else (e.g. a root with models_eval/ only) the checkpoint's
-    models_root = dataset_root if (Path(dataset_root) / "models").is_dir() else None
-    detector, _, models = build_detector(checkpoint, infer, models_root)
+    models_root = dataset_root if (root / "models").is_dir() else None
+    detector, meta, models = build_detector(checkpoint, infer, models_root)
     frames = load_frames(dataset_root, split)
+    targets = [t for t in dataset_targets(root, frames) if t["obj_id"] in models]
+    stages = StageGatherer(targets, load_models(root, evaluation_models(root)))
     boxes = []
     estimates, renderer, _ = detect_frames(detector, models, frames, RefineConfig.of(refine),
-                                           out_dir / "overlays" if overlays else None, boxes=boxes)
+                                           out_dir / "overlays" if overlays else None, boxes=boxes, stages=stages)
     write_results_csv(out_dir / "results.csv", estimates)
     write_detections_json(out_dir / "detections.json", boxes)
     try:
-        return evaluate_results(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names,
-                                detections=out_dir / "detections.json")
+        report = evaluate_results(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names,
+                                  detections=out_dir / "detections.json")
     finally:
         if renderer is not None:
             renderer.close()
+    stage_markdown = ""
+    if stages.records:
+        stage_markdown = write_stage_report(stages.records, out_dir / "eval", names or meta.get("names"))
+    return dict(report, stages=stages.records, stages_markdown=stage_markdown)
+
+
+def evaluation_models(root: Path) -> str:
+    """The models folder BOP computes errors on: ``models_eval`` when the dataset has one, else ``models``."""
+    return "models_eval" if (Path(root) / "models_eval").is_dir() else "models"
 
 
 def intrinsics_for(

@@ -32,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
 from ssd6d.configs import CONF_DIR
+from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import object_entries
 from ssd6d.pipeline import test_checkpoint
@@ -137,6 +138,8 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         report = test_checkpoint(run_dir / "checkpoints" / "best.pt", cfg.test.root, run_dir / "test",
                                  inference["decoder"], cfg.test.split, inference["refine"])
         print(report["markdown"])
+        if report["stages"]:
+            print(stage_summary(report["stages"]))
     return score
 
 

@@ -39,6 +39,9 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     assert (tmp_path / "eval" / "metrics.md").read_text() == report["markdown"]
     assert set(report["paper"]) <= set(DEMO_NAMES.values())
     assert (tmp_path / "eval" / "plots" / "f1_vs_threshold.png").is_file()
+    # the stage report of every valid target of the test scenes
+    assert (tmp_path / "eval" / "stages.md").is_file() and (tmp_path / "eval" / "stage_recall.png").is_file()
+    assert len(report["stages"]) == report["bop"]["targets_count"]
     # then the shipped LM-O checkpoint on the three shipped real frames
     real = tmp_path / "real_frames"
     assert sorted(p.name for p in (real / "overlays").glob("*.png")) == [
@@ -47,3 +50,4 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     assert {e.im_id for e in real_estimates} <= {3, 8, 17}
     assert len(real_estimates) > 3 * 2  # decoded as the checkpoint stores (top 20), not as the demo's top 2
     assert report["real_frames"]["bop"]["targets_count"] > 0
+    assert len(report["real_frames"]["stages"]) == report["real_frames"]["bop"]["targets_count"]

@@ -260,6 +260,14 @@ def stage_recalls(records: Sequence[TargetStages]) -> dict[str, dict[str, np.nda
             for metric, thresholds in (("mssd", MSSD_THRESHOLDS), ("mspd", MSPD_THRESHOLDS))}
 
 
+def stage_summary(records: Sequence[TargetStages], title: str = "") -> str:
+    """Markdown: a heading, the stage table and the detection recall of all ``records``."""
+    row = summary_row(records)
+    return (f"## Stages ({len(records)} targets{', ' + title if title else ''})\n\n{stage_table(records)}"
+            f"\n_detected (IoU >= 0.5 with bbox_obj): {row['recall']:.3f}; chosen / refined pool's best: "
+            f"{row['chosen / refined_best']:.2f}_\n")
+
+
 def write_stage_report(records: Sequence[TargetStages], out_dir, names: Mapping[int, str] | None = None,
                        title: str = "") -> str:
     """Write ``stages.md`` (the stage table, per object, per visible fraction), ``targets.csv`` and
@@ -268,7 +276,7 @@ def write_stage_report(records: Sequence[TargetStages], out_dir, names: Mapping[
         raise ValueError("no valid ground-truth targets: nothing to report")
     out_dir = Path(out_dir)
     by_object, by_visibility = grouped_rows(records, names)
-    markdown = (f"## Stages ({len(records)} targets{', ' + title if title else ''})\n\n{stage_table(records)}"
+    markdown = (f"{stage_summary(records, title)}"
                 f"\n### Per object (approx. AR_MSSD per stage)\n\n{markdown_rows(by_object, 'object')}"
                 f"\n### By visible fraction\n\n{markdown_rows(by_visibility, 'visib_fract')}"
                 "\n_recall: a same-object detection with IoU >= 0.5 with bbox_obj (recall_visib: with bbox_visib); "
