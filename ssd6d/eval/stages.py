@@ -190,13 +190,13 @@ def summary_row(records: Sequence[TargetStages]) -> dict:
         row[stage] = approx_ar(records, "mssd", stage)
     row["chosen / refined_best"] = row["chosen"] / row["refined_best"] if row["refined_best"] > 0 else math.nan
     row["chosen MSPD"] = approx_ar(records, "mspd", "chosen")
-    row["|log z| top"] = _median_abs_log(r.depth_ratio for r in records)
-    row["|log z| GT R"] = _median_abs_log(r.depth_ratio_gt_R for r in records)
+    row["depth err top"] = _median_abs_log(r.depth_ratio for r in records)
+    row["depth err GT R"] = _median_abs_log(r.depth_ratio_gt_R for r in records)
     return row
 
 
-COLUMNS = ("targets", "recall", "recall_visib", *STAGES, "chosen / refined_best", "chosen MSPD", "|log z| top",
-           "|log z| GT R")
+COLUMNS = ("targets", "recall", "recall_visib", *STAGES, "chosen / refined_best", "chosen MSPD", "depth err top",
+           "depth err GT R")
 
 
 def grouped_rows(records: Sequence[TargetStages], names: Mapping[int, str] | None = None) -> tuple[dict, dict]:
@@ -281,7 +281,7 @@ def write_stage_report(records: Sequence[TargetStages], out_dir, names: Mapping[
                 f"\n### By visible fraction\n\n{markdown_rows(by_visibility, 'visib_fract')}"
                 "\n_recall: a same-object detection with IoU >= 0.5 with bbox_obj (recall_visib: with bbox_visib); "
                 "stages: approx. AR_MSSD (mean recall over 0.05 ... 0.5 of the diameter, undetected = wrong); "
-                "|log z|: median |log z / z_gt| of the top hypothesis and of the network's box fitted with the "
+                "depth err: median abs(log z / z_gt) of the top hypothesis and of the network's box fitted with the "
                 "ground-truth rotation._\n")
     write_text_atomic(out_dir / "stages.md", markdown)
     write_text_atomic(out_dir / "targets.csv", records_csv(records))

@@ -139,7 +139,7 @@ def test_rows_group_by_object_and_visible_fraction(tmp_path):
     assert by_object["ape"]["refined_best"] == 1.0 and by_object["ape"]["chosen"] == pytest.approx(0.6)
     assert by_object["ape"]["chosen / refined_best"] == pytest.approx(0.6)
     assert by_object["5"]["recall"] == 0.5 and by_visibility["< 0.5"]["refined_best"] == 0.0
-    assert by_object["all"]["|log z| top"] == pytest.approx(math.log(1.1))
+    assert by_object["all"]["depth err top"] == pytest.approx(math.log(1.1))
     markdown = write_stage_report(records, tmp_path, {1: "ape"})
     assert "| **all** | 3 |" in markdown
     lines = (tmp_path / "targets.csv").read_text().splitlines()
