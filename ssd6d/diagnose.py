@@ -19,11 +19,11 @@ from omegaconf import DictConfig
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.detect import run_settings, typed_keys
-from ssd6d.eval.report import dataset_targets
+from ssd6d.eval.report import dataset_targets, evaluation_models
 from ssd6d.eval.stages import approx_ar, write_stage_report
 from ssd6d.io import atomic_path
 from ssd6d.model.checkpoint import resolve_checkpoint
-from ssd6d.pipeline import StageGatherer, build_detector, detect_frames, evaluation_models
+from ssd6d.pipeline import StageGatherer, build_detector, detect_frames
 from ssd6d.refine import RefineConfig
 
 

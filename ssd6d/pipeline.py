@@ -23,7 +23,7 @@ import torch
 from tqdm import tqdm
 
 from ssd6d.data.bop import load_frames, load_models, write_detections_json, write_results_csv
-from ssd6d.eval.report import dataset_targets, evaluate_results
+from ssd6d.eval.report import dataset_targets, evaluate_results, evaluation_models
 from ssd6d.eval.stages import StageObject, frame_stages, write_stage_report
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer import DecoderConfig, Detector
@@ -198,11 +198,6 @@ def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Ma
     if stages.records:
         stage_markdown = write_stage_report(stages.records, out_dir / "eval", names or meta.get("names"))
     return dict(report, stages=stages.records, stages_markdown=stage_markdown)
-
-
-def evaluation_models(root: Path) -> str:
-    """The models folder BOP computes errors on: ``models_eval`` when the dataset has one, else ``models``."""
-    return "models_eval" if (Path(root) / "models_eval").is_dir() else "models"
 
 
 def intrinsics_for(

@@ -336,6 +336,11 @@ def target_note(targets: str) -> str:
             "BOP toolkit's earlier rule, not the leaderboard's).")
 
 
+def evaluation_models(root) -> str:
+    """The models folder BOP computes errors on: ``models_eval`` when the dataset has one, else ``models``."""
+    return "models_eval" if (Path(root) / "models_eval").is_dir() else "models"
+
+
 def evaluate_results(
     dataset_root, results_csv, out_dir, split: str = "test", models_subdir: str | None = None,
     names: dict[int, str] | None = None, renderer=None, detections=None, targets: str = "toolkit",
@@ -353,8 +358,7 @@ def evaluate_results(
     visib_gt_min = _target_rule(targets)
     if not root.is_dir():
         raise FileNotFoundError(f"dataset root {root} does not exist")
-    subdir = models_subdir or ("models_eval" if (root / "models_eval").is_dir() else "models")
-    models = load_models(root, subdir)
+    models = load_models(root, models_subdir or evaluation_models(root))
     frames = load_frames(root, split)
     estimates = read_results_csv(results_csv)
     check_estimates_in_dataset(estimates, frames, models, results_csv)
