@@ -36,20 +36,8 @@ def settings(stored: dict, spec: str) -> tuple[str, dict, dict]:
     """(name, decoding, refinement) of ``name:key=value,...`` over the stored settings."""
     name, _, pairs = spec.partition(":")
     config = OmegaConf.create({"infer": stored.get("decoder", {}), "refine": stored.get("refine", {})})
-    for pair in filter(None, pairs.split(",")):
-        key, value = pair.split("=", 1)
-        OmegaConf.update(config, key, _number(value), merge=False)
-    config = OmegaConf.to_container(config)
+    config = OmegaConf.to_container(OmegaConf.merge(config, OmegaConf.from_dotlist(list(filter(None, pairs.split(","))))))
     return name, config["infer"], config["refine"]
-
-
-def _number(value: str):
-    for cast in (int, float):
-        try:
-            return cast(value)
-        except ValueError:
-            pass
-    return value
 
 
 def main() -> None:

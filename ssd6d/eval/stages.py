@@ -1,9 +1,9 @@
 """Where accuracy is lost, stage by stage: per BOP'19 target, detection and the pose error of each stage.
 
 For every valid ground-truth instance of a target (the toolkit rule: per image and object, the ``inst_count``
-most visible instances) the matched detection is the best-scored one of its object whose network box has
-IoU >= 0.5 with the instance's ``bbox_obj`` (each detection matches one instance at most, the most visible
-first). Its pose errors are taken at four stages:
+most visible instances) the matched detection is the one of its object whose network box the detection
+metrics' greedy matching (``ssd6d.eval.detection``: detections in descending score, IoU > 0.5 with the
+instance's ``bbox_obj``) gives it. Its pose errors are taken at four stages:
 
 - ``top``: the network's highest-scored hypothesis, p(view) * p(in-plane), unrefined;
 - ``pool_best``: the best hypothesis of the unrefined pool (what a perfect choice before refining would give);
@@ -26,12 +26,11 @@ import csv
 import io
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-import torchvision
 
 from ssd6d.eval.bop import (
     MSPD_THRESHOLDS,
@@ -42,6 +41,7 @@ from ssd6d.eval.bop import (
     symmetry_transformations,
     valid_gt_mask,
 )
+from ssd6d.eval.detection import match_detections_to_gt
 from ssd6d.eval.plots import plot_stage_recall
 from ssd6d.eval.pose import model_points
 from ssd6d.eval.tables import write_text_atomic
@@ -93,17 +93,18 @@ class TargetStages:
 
 
 def _matches(gt_boxes: torch.Tensor, boxes: torch.Tensor, scores: torch.Tensor) -> list[int]:
-    """For each GT box (G, 4) (the most visible first), the index of the best-scored free detection with IoU
-    >= MATCH_IOU among ``boxes`` (D, 4), or -1."""
+    """For each GT box (G, 4), the index of the detection among ``boxes`` (D, 4) that the detection metrics'
+    greedy matching gives it (``ssd6d.eval.detection.match_detections_to_gt``: in descending score, each
+    detection takes its best free GT box of IoU > MATCH_IOU), or -1."""
+    matched = [-1] * len(gt_boxes)
     if len(boxes) == 0:
-        return [-1] * len(gt_boxes)
-    ok = torchvision.ops.box_iou(gt_boxes.double(), boxes.double()) >= MATCH_IOU  # (G, D)
-    order = scores.argsort(descending=True, stable=True).tolist()
-    taken, matched = set(), []
-    for row in ok:
-        match = next((d for d in order if row[d] and d not in taken), -1)
-        taken.add(match)
-        matched.append(match)
+        return matched
+    one_group_d, one_group_g = [0] * len(boxes), [0] * len(gt_boxes)  # one image, one object
+    gt_of_detection = match_detections_to_gt(boxes, scores, one_group_d, one_group_d, gt_boxes, one_group_g,
+                                             one_group_g, MATCH_IOU)
+    for d, g in enumerate(gt_of_detection.tolist()):
+        if g >= 0:
+            matched[g] = d
     return matched
 
 
@@ -246,9 +247,8 @@ def records_csv(records: Sequence[TargetStages]) -> str:
               *(f"{m}_{s}" for m in ("mssd", "mspd") for s in STAGES), "depth_ratio", "depth_ratio_gt_R"]
     writer.writerow(header)
     for r in records:
-        values = asdict(r)
         writer.writerow([r.scene_id, r.im_id, r.obj_id, r.visib_fract, int(r.detected), int(r.detected_visib),
-                         *(values[m][s] for m in ("mssd", "mspd") for s in STAGES), r.depth_ratio,
+                         *(getattr(r, m)[s] for m in ("mssd", "mspd") for s in STAGES), r.depth_ratio,
                          r.depth_ratio_gt_R])
     return buffer.getvalue()
 
@@ -264,7 +264,7 @@ def stage_summary(records: Sequence[TargetStages], title: str = "") -> str:
     """Markdown: a heading, the stage table and the detection recall of all ``records``."""
     row = summary_row(records)
     return (f"## Stages ({len(records)} targets{', ' + title if title else ''})\n\n{stage_table(records)}"
-            f"\n_detected (IoU >= 0.5 with bbox_obj): {row['recall']:.3f}; chosen / refined pool's best: "
+            f"\n_detected (IoU > 0.5 with bbox_obj): {row['recall']:.3f}; chosen / refined pool's best: "
             f"{row['chosen / refined_best']:.2f}_\n")
 
 
@@ -279,7 +279,7 @@ def write_stage_report(records: Sequence[TargetStages], out_dir, names: Mapping[
     markdown = (f"{stage_summary(records, title)}"
                 f"\n### Per object (approx. AR_MSSD per stage)\n\n{markdown_rows(by_object, 'object')}"
                 f"\n### By visible fraction\n\n{markdown_rows(by_visibility, 'visib_fract')}"
-                "\n_recall: a same-object detection with IoU >= 0.5 with bbox_obj (recall_visib: with bbox_visib); "
+                "\n_recall: a same-object detection with IoU > 0.5 with bbox_obj (recall_visib: with bbox_visib); "
                 "stages: approx. AR_MSSD (mean recall over 0.05 ... 0.5 of the diameter, undetected = wrong); "
                 "depth err: median abs(log z / z_gt) of the top hypothesis and of the network's box fitted with the "
                 "ground-truth rotation._\n")

@@ -22,7 +22,7 @@ from ssd6d.eval.stages import (
     grouped_rows,
     write_stage_report,
 )
-from ssd6d.infer.detections import Detections
+from ssd6d.infer.detections import Detections, concatenate
 
 K = np.array([[572.4, 0.0, 320.0], [0.0, 573.6, 240.0], [0.0, 0.0, 1.0]])
 MODEL = object_model_from_mesh(1, trimesh.creation.box(extents=(0.08, 0.05, 0.03)))
@@ -113,7 +113,7 @@ def test_the_visible_box_and_the_whole_box_are_matched_separately():
 def test_the_best_scored_detection_is_the_one_matched():
     good = pool([R_GT], T_GT, score=0.4)
     bad = pool([wrong(90)], T_GT, score=0.8)
-    both = Detections(*(torch.cat([getattr(bad, f), getattr(good, f)]) for f in Detections.__dataclass_fields__))
+    both = concatenate([bad, good])
     (record,) = frame_stages(FRAME, TARGET, both, both, {1: OBJECT}, 640)
     assert record.mssd["top"] > 0.3  # the 0.8 detection, not the right one
 
