@@ -13,6 +13,8 @@ width: 640               # render size (LM-O's Kinect, its intrinsics scaled), t
 height: 480
 tiles: 1                 # n > 1: render only the centre tile of that camera's n x n grid (ssd6d.infer.tiles):
                          # objects fill more of the network input; detection cuts test images into the same tiles
+box: whole               # instance boxes of the whole object (BOP bbox_obj, clipped to the image), which the
+                         # box -> translation step assumes; visible = of the visible part (bbox_visib)
 views: ${views}          # the (view, in-plane) classes: the views group (conf/views/)
 scene:                   # further ssd6d.data.synth.SceneConfig fields
   min_objects: 1

@@ -27,13 +27,16 @@ data:
     min_objects: 2
     max_objects: 6        # LM-O scenes are cluttered
     distance_range: [0.6, 1.5]   # a tabletop Kinect's range (BOP's LM-O test depths: 0.35-1.5 m)
-    min_visib_fract: 0.2
+    min_visib_fract: 0.1  # LM-O's targets go down to 0.1 visible (BOP's rule); a third of them under 0.5
     min_visib_pixels: 30
   compose:
     bank_view_level: 2    # 89 views: appearances between the label views are seen too
     num_lights: 4
     max_lights: 3
     material_jitter: true
+    cluster_p: 0.5        # half the scenes gather their objects, so they hide each other as on LM-O's table: of the
+                          # composed instances 34 % are under half visible (without: 23 %, and of those wholly in
+                          # the tile 7 %, now 18 %); LM-O's 20 real frames: 22 % of the targets
 
 model:
   image_size: 256

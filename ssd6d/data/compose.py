@@ -5,15 +5,19 @@ images ``(B, 3, S, S)`` float RGB in [0, 1].
 
 Each instance of a batch draws an object, a bank view, a lighting, an in-plane angle ``a`` (uniform over
 the binned range), a depth ``z`` (uniform in ``distance_range``) and an image position (uniform, with
-``border_margin`` around the image), which fix ``t``. Its bank crop is warped by the homography
+``border_margin`` around the image; in a share ``cluster_p`` of the images, the objects gathered around
+one point, so that they hide each other as on a tabletop), which fix ``t``. Its bank crop is warped by the homography
 
     H = K · R_ray(t) · R_z(a) · diag(s, s, 1) · K_crop^-1,   s = d_bank / |t|
 
 (``ssd6d.render.view_bank``): the image of the pose ``R = R_ray(t) R_z(a) R(view)`` at ``t``, exact but
 for the distance scale. The instances are laid over a background front to back by distance (alpha
-compositing: each pixel shows the nearest layer covering it), so they occlude each other. Visible masks,
-tight boxes and visible fractions come from the warped silhouettes; instances below ``min_visib_fract`` or
-``min_visib_pixels`` are taken out of the picture, as ``ssd6d.data.synth`` does. Labels are those of the
+compositing: each pixel shows the nearest layer covering it), so they occlude each other. Visible masks
+and visible fractions come from the warped silhouettes; instances below ``min_visib_fract`` or
+``min_visib_pixels`` are taken out of the picture, as ``ssd6d.data.synth`` does. Each instance's box is
+the tight box of its whole warped silhouette, before occlusion and clipped to the image (``box="whole"``,
+like BOP's ``bbox_obj`` of a render: the box the box -> translation step assumes), or of its visible part
+(``box="visible"``, ``bbox_visib``). Labels are those of the
 pose relative to its viewing ray (``PoseLabeler``), i.e. of ``R_z(a) R(view)``: what the picture shows.
 
 Domain randomization (we train on renders and test on real photos, ``ssd6d.data.textures``): the background
@@ -35,7 +39,7 @@ import torch
 from kornia.geometry.transform import crop_and_resize, warp_perspective
 from torch import Tensor
 
-from ssd6d.data.dataset import PoseLabeler
+from ssd6d.data.dataset import PoseLabeler, check_box_kind
 from ssd6d.data.synth import check_counts_and_distances
 from ssd6d.data.textures import procedural_textures, random_shape_alphas
 from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
@@ -64,12 +68,21 @@ class CompositionConfig:
     procedural_background_p: float = 0.3  # images (and distractor fills) with a procedural texture, no photo
     max_distractors: int = 3  # unlabelled occluders per image, uniform in 0..max_distractors
     distractor_size: tuple[float, float] = (0.1, 0.4)  # diameter of a distractor's circumcircle / image side
+    box: str = "whole"  # each instance's box: of its whole silhouette ("whole") or of its visible part ("visible")
+    # a share of the images (cluster_p) place their objects around one random point, each off it by a normal
+    # of cluster_spread of the image side per axis: objects hide each other, as on LM-O's tabletop
+    cluster_p: float = 0.0
+    cluster_spread: float = 0.12
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
+        check_box_kind(self.box)
         for name in ("instance_gain_jitter", "background_color_jitter"):
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
+        if not 0 <= self.cluster_p <= 1 or self.cluster_spread <= 0:
+            raise ValueError(f"cluster_p must be in [0, 1] and cluster_spread > 0, got {self.cluster_p}, "
+                             f"{self.cluster_spread}")
         if not 0 <= self.procedural_background_p <= 1:
             raise ValueError(f"procedural_background_p must be in [0, 1], got {self.procedural_background_p}")
         if self.max_distractors < 0:
@@ -156,8 +169,9 @@ class SceneComposer:
         self.area = bank.area  # (O, V, D)
         self.backgrounds = backgrounds.to(self.device)
 
-    def sample_poses(self, generator: torch.Generator, n: int) -> dict[str, Tensor]:
-        """``n`` random instances (module docstring), as ``place`` returns them."""
+    def sample_poses(self, generator: torch.Generator, n: int, group: int = 1) -> dict[str, Tensor]:
+        """``n`` random instances (module docstring), as ``place`` returns them; each run of ``group``
+        instances (one image's) is clustered with probability ``cluster_p`` (``CompositionConfig``)."""
         cfg, bank = self.config, self.bank
         O, V, L = bank.rgb.shape[:3]
 
@@ -172,6 +186,13 @@ class SceneComposer:
         S, m = cfg.image_size, cfg.border_margin
         pixels = torch.stack([uniform(-m * S, (1 + m) * S), uniform(-m * S, (1 + m) * S),
                               torch.ones(n, dtype=torch.float64)], -1)
+        if cfg.cluster_p > 0:  # no draw when off: the batches of before stay as they were
+            images = -(-n // group)
+            clustered = (torch.rand(images, generator=generator) < cfg.cluster_p).repeat_interleave(group)[:n]
+            centre = pixels[::group, :2].repeat_interleave(group, 0)[:n]  # the image's first position
+            spread = cfg.cluster_spread * S * torch.randn(n, 2, generator=generator, dtype=torch.float64)
+            near = (centre + spread).clamp(-m * S, (1 + m) * S)
+            pixels[:, :2] = torch.where(clustered[:, None], near, pixels[:, :2])
         t = (pixels @ torch.linalg.inv(self.K).T) * z[:, None]  # rays with unit z, times the depth
         return self.place(obj, view, light, inplane, t)
 
@@ -273,7 +294,7 @@ class SceneComposer:
         cfg, S = self.config, self.config.image_size
         B, M = batch_size, cfg.max_objects
         counts = torch.randint(cfg.min_objects, cfg.max_objects + 1, (B,), generator=generator)
-        pose = self.sample_poses(generator, B * M)
+        pose = self.sample_poses(generator, B * M, group=M)
         background = self.backgrounds_batch(generator, B)
         distractor_distance = self.sample_distractors(generator, B)  # (B, D)
 
@@ -313,8 +334,8 @@ class SceneComposer:
         position = torch.full((B, T), -1, dtype=torch.long)
         position[is_object] = torch.arange(len(flat))
         instance = flat[position[keep]]  # the kept instances, image by image, nearest first
-        ground_truth = self._ground_truth(pose, instance, keep.nonzero()[:, 0], boxes_of_masks(visible).cpu()[keep],
-                                          fraction[keep], B)
+        boxes = boxes_of_masks(alpha > 0.5 if cfg.box == "whole" else visible).cpu()[keep]
+        ground_truth = self._ground_truth(pose, instance, keep.nonzero()[:, 0], boxes, fraction[keep], B)
         return images.clamp(0, 1), ground_truth
 
     def _ground_truth(self, pose: dict, instance: Tensor, image_of: Tensor, boxes: Tensor, fraction: Tensor,

@@ -4,11 +4,13 @@ Both serve the same sample, a dict with the image resized to ``S x S`` (the netw
 intrinsics are scaled the same way, so training renders and real images resized alike match):
 
     image     (3, S, S) float RGB in [0, 1]
-    boxes     (M, 4) xyxy pixels of the visible part, in S x S pixels
+    boxes     (M, 4) xyxy pixels in S x S pixels: of the whole object (BOP's ``bbox_obj`` clipped to the
+              image; ``box="whole"``, the default) or of its visible part (``bbox_visib``; ``box="visible"``)
     labels    (M,) long class index 1..C (0 is background): position of obj_id in ``labeler.obj_ids`` + 1
     views     (M,) long, inplanes (M,) long: symmetry-aware nearest (view, in-plane) labels of the
               ray-relative pose ``R_ray(t)^T @ R`` (``PoseLabeler``)
     obj_ids   (M,) long; R (M, 3, 3); t (M, 3) metres; K (3, 3) scaled to S x S
+    visib_fract (M,) float, the visible share of each silhouette (NaN where the dataset has none)
     scene_id, im_id: ints
 
 Instances without visible pixels or below ``min_visib_fract`` are left out.
@@ -21,6 +23,7 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera, boxes xyxy pixe
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +36,26 @@ from ssd6d.data.synth import SceneGenerator
 from ssd6d.geometry.rotation import nearest_rotation, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetric_view_mask, symmetry_rotations
 from ssd6d.geometry.views import ViewConfig
+
+
+BOX_KINDS = ("whole", "visible")
+
+
+def check_box_kind(box: str) -> str:
+    """``box`` if it names a kind of instance box (``BOX_KINDS``), else a ValueError."""
+    if box not in BOX_KINDS:
+        raise ValueError(f"box must be one of {BOX_KINDS} (the whole object's box or its visible part's), got {box!r}")
+    return box
+
+
+def instance_box(inst: GtInstance, box: str, width: int, height: int) -> np.ndarray | None:
+    """The xyxy box of kind ``box`` of an instance in a ``width`` x ``height`` image: ``bbox_obj`` clipped to
+    the image (BOP's extends beyond it), or ``bbox_visib``. None where the instance has none or it is empty."""
+    b = inst.bbox_obj if box == "whole" else inst.bbox_visib
+    if b is None or inst.bbox_visib is None or inst.bbox_visib[2] <= inst.bbox_visib[0]:
+        return None  # nothing of it is seen
+    b = np.clip(np.asarray(b, dtype=np.float64), 0, [width, height, width, height])
+    return b if b[2] > b[0] and b[3] > b[1] else None
 
 
 class PoseLabeler:
@@ -131,19 +154,24 @@ def make_sample(
     min_visib_fract: float = 0.0,
     scene_id: int = 0,
     im_id: int = 0,
+    box: str = "whole",
 ) -> dict:
-    """The sample dict (see module docstring) of one image (3, H, W) in [0, 1] with its instances."""
+    """The sample dict (see module docstring) of one image (3, H, W) in [0, 1] with its instances; ``box``
+    is the kind of their boxes (``instance_box``)."""
+    check_box_kind(box)
+    height, width = image.shape[-2:]
     image, K, (sx, sy) = _resize_sample(image, K, image_size)
-    kept = [
-        inst for inst in instances
-        if inst.obj_id in labeler.sym_rotations
-        and inst.bbox_visib is not None and inst.bbox_visib[2] > inst.bbox_visib[0]
-        and (inst.visib_fract is None or inst.visib_fract >= min_visib_fract)
-    ]
+    kept, boxes = [], []
+    for inst in instances:
+        b = instance_box(inst, box, width, height)
+        if (inst.obj_id in labeler.sym_rotations and b is not None
+                and (inst.visib_fract is None or inst.visib_fract >= min_visib_fract)):
+            kept.append(inst)
+            boxes.append(b)
     obj_ids = [inst.obj_id for inst in kept]
     R = np.array([inst.R for inst in kept], dtype=np.float64).reshape(-1, 3, 3)
     t = np.array([inst.t for inst in kept], dtype=np.float64).reshape(-1, 3)
-    boxes = np.array([inst.bbox_visib for inst in kept], dtype=np.float64).reshape(-1, 4) * [sx, sy, sx, sy]
+    boxes = np.array(boxes, dtype=np.float64).reshape(-1, 4) * [sx, sy, sx, sy]
     views, inplanes = labeler(obj_ids, R, t)
     return {
         "image": image,
@@ -155,6 +183,8 @@ def make_sample(
         "R": torch.as_tensor(R, dtype=torch.float32),
         "t": torch.as_tensor(t, dtype=torch.float32),
         "K": torch.as_tensor(K, dtype=torch.float32),
+        "visib_fract": torch.tensor([math.nan if i.visib_fract is None else i.visib_fract for i in kept],
+                                    dtype=torch.float32),
         "scene_id": scene_id,
         "im_id": im_id,
     }
@@ -171,11 +201,13 @@ class BopDetectionDataset(Dataset):
         split: str = "train",
         image_size: int | None = None,
         min_visib_fract: float = 0.0,
+        box: str = "whole",
     ):
         self.frames = load_frames(root, split)
         if not self.frames:
             raise ValueError(f"{Path(root) / split}: no frames")
         self.labeler, self.image_size, self.min_visib_fract = labeler, image_size, min_visib_fract
+        self.box = check_box_kind(box)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -183,7 +215,7 @@ class BopDetectionDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         frame = self.frames[index]
         return make_sample(frame.read_rgb(), frame.K, frame.instances, self.labeler, self.image_size,
-                           self.min_visib_fract, frame.scene_id, frame.im_id)
+                           self.min_visib_fract, frame.scene_id, frame.im_id, self.box)
 
 
 class SyntheticSceneDataset(Dataset):
@@ -194,9 +226,9 @@ class SyntheticSceneDataset(Dataset):
     """
 
     def __init__(self, generator: SceneGenerator, labeler: PoseLabeler, length: int, seed: int = 0,
-                 image_size: int | None = None):
+                 image_size: int | None = None, box: str = "whole"):
         self.generator, self.labeler, self.length, self.seed = generator, labeler, length, seed
-        self.image_size = image_size
+        self.image_size, self.box = image_size, check_box_kind(box)
 
     def __len__(self) -> int:
         return self.length
@@ -206,7 +238,8 @@ class SyntheticSceneDataset(Dataset):
             raise IndexError(index)
         scene = self.generator.generate(self.seed, index)
         image = torch.from_numpy(scene.rgb).permute(2, 0, 1).float() / 255
-        return make_sample(image, scene.K, scene.instances, self.labeler, self.image_size, im_id=index)
+        return make_sample(image, scene.K, scene.instances, self.labeler, self.image_size, im_id=index,
+                           box=self.box)
 
 
 def collate_detection(batch: list[dict]) -> tuple[torch.Tensor, list[dict]]:

@@ -71,8 +71,9 @@ def fixed_setting_changes(payload: dict, model_config: dict, meta: dict, data: d
     settings and the objects are compared only when both sides have them (older files lack them); model
     configs are completed (``complete_model_config``) first."""
     def fixed(settings: dict, free: Iterable[str]) -> dict:
-        # "tiles": 1 where it is absent: files (and runs) from before data.tiles trained on whole images
-        return {"tiles": 1, **{key: value for key, value in settings.items() if key not in free}}
+        # "tiles": 1 and "box": "visible" where absent: files (and runs) from before data.tiles trained on
+        # whole images, from before data.box on the boxes of the visible parts
+        return {"tiles": 1, "box": "visible", **{key: value for key, value in settings.items() if key not in free}}
 
     fixed_meta, saved_meta = fixed(meta, RESUME_FREE_META_KEYS), fixed(payload["meta"], RESUME_FREE_META_KEYS)
     saved = {"model": complete_model_config(payload["model_config"]), "meta": saved_meta}

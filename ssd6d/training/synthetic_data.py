@@ -28,7 +28,7 @@ from torch.utils.data import Dataset
 from ssd6d.data.backgrounds import BackgroundPool, background_tensor
 from ssd6d.data.bop import load_models, load_models_info
 from ssd6d.data.compose import CompositionConfig, SceneComposer
-from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset
+from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, check_box_kind
 from ssd6d.data.synth import SceneConfig, SceneGenerator, scaled_kinect_K, write_synthetic_dataset
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer.tiles import tile_windows
@@ -98,6 +98,8 @@ class SyntheticTrainingData:
         views: the view sphere and in-plane bins of the labels and the pose sampling (``ViewConfig``, or
             a ``conf/views`` mapping).
         scene: further ``SceneConfig`` fields (min_objects, max_objects, distance_range, ...).
+        box: the instances' boxes, of the whole object ("whole": what the box -> translation step assumes)
+            or of its visible part ("visible"); training and validation alike (``ssd6d.data.dataset``).
         compose: None, or the composed-batch settings: the bank's ``bank_view_level`` (None =
             ``views.level``), ``bank_distances`` (None = the geometric mean of ``distance_range``),
             ``crop_size``, ``num_lights``, ``max_lights``, ``material_jitter``; ``cache_dir`` (None = no
@@ -122,6 +124,7 @@ class SyntheticTrainingData:
         views: ViewConfig | dict | None = None,
         scene: dict | None = None,
         compose: dict | None = None,
+        box: str = "whole",
     ):
         self.root = Path(root).resolve()
         self.obj_ids = check_dataset_objects(self.root, obj_ids)
@@ -129,7 +132,7 @@ class SyntheticTrainingData:
             raise ValueError(f"need num_images >= 1 and val_images >= 1, got {num_images}, {val_images}")
         self.image_size, self.num_images, self.val_images, self.seed = image_size, num_images, val_images, seed
         self.folder = Path(folder).resolve() if folder is not None else None
-        self.workers = workers
+        self.workers, self.box = workers, check_box_kind(box)
         scene = dict(scene or {})
         if "distance_range" in scene:
             scene["distance_range"] = tuple(scene["distance_range"])
@@ -146,7 +149,7 @@ class SyntheticTrainingData:
             "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size,
             # the whole camera (detection scales it to each image, then cuts the tiles)
             "K": scaled_kinect_K(width, height).tolist(), "width": width, "height": height, "tiles": tiles,
-            "dataset_root": str(self.root),
+            "dataset_root": str(self.root), "box": self.box,
         }
 
     def prepare(self) -> None:
@@ -182,7 +185,7 @@ class SyntheticTrainingData:
             image_size=S, min_objects=scene.min_objects, max_objects=scene.max_objects,
             distance_range=scene.distance_range, border_margin=scene.border_margin,
             inplane_min_deg=scene.views.inplane_min_deg, inplane_max_deg=scene.views.inplane_max_deg,
-            min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels,
+            min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels, box=self.box,
             **{key: tuple(v) if isinstance(v, list) else v for key, v in self.compose.items()
                if key not in _BANK_AND_RUNTIME_KEYS},
         )
@@ -202,9 +205,10 @@ class SyntheticTrainingData:
 
     def train_dataset(self) -> Dataset:
         if self.folder is not None:
-            return BopDetectionDataset(self.folder, self.labeler, "train", self.image_size)
-        return SyntheticSceneDataset(self.generator, self.labeler, self.num_images, self.seed, self.image_size)
+            return BopDetectionDataset(self.folder, self.labeler, "train", self.image_size, box=self.box)
+        return SyntheticSceneDataset(self.generator, self.labeler, self.num_images, self.seed, self.image_size,
+                                     self.box)
 
     def val_dataset(self) -> Dataset:
         return SyntheticSceneDataset(self.generator, self.labeler, self.val_images,
-                                     self.seed + VALIDATION_SEED_OFFSET, self.image_size)
+                                     self.seed + VALIDATION_SEED_OFFSET, self.image_size, self.box)

@@ -6,13 +6,16 @@ Metrics (``val/`` prefix):
   boxes (the boxes matched to an instance, as in training; class over background + C, view and in-plane
   whatever the class), and ``mean_accuracy``, their mean;
 - ``precision``, ``recall``, ``f1``: decoded detections (score > ``score_threshold``, per-class NMS)
-  greedily matched to the ground-truth boxes at IoU > 0.5 with the right class (``ssd6d.eval.detection``).
+  greedily matched to the ground-truth boxes at IoU > 0.5 with the right class (``ssd6d.eval.detection``);
+  ``recall_visib_<lo>-<hi>``: the recall of the instances whose visible fraction is in [lo, hi) (the stage
+  report's bins, ``ssd6d.eval.stages.VISIBILITY_BINS``), where the ground truth gives ``visib_fract``.
 
 Pictures: the first images with ground-truth boxes (green) and their best detections (red, "obj_id score").
 """
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Iterable
 from typing import NamedTuple
@@ -21,7 +24,8 @@ import torch
 from torch import nn
 from torchvision.utils import draw_bounding_boxes
 
-from ssd6d.eval.detection import match_detections
+from ssd6d.eval.detection import match_detections_to_gt
+from ssd6d.eval.stages import VISIBILITY_BINS
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
 from ssd6d.training.batches import TrainingBatch
 
@@ -42,10 +46,11 @@ def positive_box_hits(outputs: dict[str, torch.Tensor], batch: TrainingBatch) ->
     )
 
 
-def detection_true_positives(detections: BoxDetections, ground_truth: list[dict], first_image: int) -> torch.Tensor:
-    """True-positive flag of each detection (labels 0-based) against the batch's ground truth (labels 1..C)."""
+def detection_matches(detections: BoxDetections, ground_truth: list[dict], first_image: int) -> torch.Tensor:
+    """Index of the batch's ground-truth instance (labels 1..C, images concatenated) each detection (labels
+    0-based) matched, -1 for a false positive (``ssd6d.eval.detection.match_detections_to_gt``)."""
     gt_image_ids = torch.cat([torch.full((len(g["labels"]),), first_image + i) for i, g in enumerate(ground_truth)])
-    return match_detections(
+    return match_detections_to_gt(
         detections.boxes.cpu(), detections.scores.cpu(), detections.labels.cpu() + 1,
         detections.image_idx.cpu() + first_image,
         torch.cat([g["boxes"] for g in ground_truth]), torch.cat([g["labels"] for g in ground_truth]), gt_image_ids,
@@ -98,7 +103,16 @@ def validate(
             sums[f"val/{key}"] += float(hits)
         num_positive += int(batch.targets.positive.sum())
         detections = decode_detections(outputs["cls_logits"], outputs["box_offsets"], priors, thresholds, nms_iou)
-        true_positives += int(detection_true_positives(detections, batch.ground_truth, num_images).sum())
+        matched = detection_matches(detections, batch.ground_truth, num_images)
+        true_positives += int((matched >= 0).sum())
+        found = torch.zeros(sum(len(g["labels"]) for g in batch.ground_truth), dtype=torch.bool)
+        found[matched[matched >= 0]] = True
+        visib = torch.cat([g.get("visib_fract", torch.full((len(g["labels"]),), math.nan)).float()
+                           for g in batch.ground_truth])
+        for name, lo, hi in VISIBILITY_BINS:
+            in_bin = (visib >= lo) & (visib < hi)
+            sums[f"recall_visib_{lo:g}-{min(hi, 1):g}/found"] += float(found[in_bin].sum())
+            sums[f"recall_visib_{lo:g}-{min(hi, 1):g}/count"] += float(in_bin.sum())
         num_detections += len(detections.scores)
         num_gt += sum(len(g["labels"]) for g in batch.ground_truth)
         for i in range(min(num_pictures - len(pictures), len(batch.images))):
@@ -115,5 +129,9 @@ def validate(
     metrics["val/precision"] = true_positives / max(num_detections, 1)
     metrics["val/recall"] = true_positives / max(num_gt, 1)
     metrics["val/f1"] = 2 * true_positives / max(num_detections + num_gt, 1)
+    for name, lo, hi in VISIBILITY_BINS:
+        key = f"recall_visib_{lo:g}-{min(hi, 1):g}"
+        if sums[f"{key}/count"]:
+            metrics[f"val/{key}"] = sums[f"{key}/found"] / sums[f"{key}/count"]
     metrics["val/num_positive_boxes"] = float(num_positive)
     return ValidationResult(metrics, torch.stack(pictures) if pictures else torch.zeros(0, 3, 1, 1, dtype=torch.uint8))

@@ -268,9 +268,10 @@ class _LeftWall(SceneComposer):
         return torch.cat([WALL_COLOUR * alpha.expand(n, 3, -1, -1), alpha], 1)
 
 
-def test_distractors_occlude_objects_and_are_not_labelled(composer):
-    plain = _small(composer, max_distractors=0)
-    walled = _small(composer, cls=_LeftWall, max_distractors=0)
+@pytest.mark.parametrize("box", ["whole", "visible"])
+def test_distractors_occlude_objects_and_are_not_labelled(composer, box):
+    plain = _small(composer, max_distractors=0, box=box)
+    walled = _small(composer, cls=_LeftWall, max_distractors=0, box=box)
     _, before = plain.compose(torch.Generator().manual_seed(3), 16)
     images1, after = walled.compose(torch.Generator().manual_seed(3), 16)
     dropped = near = far = 0
@@ -288,9 +289,12 @@ def test_distractors_occlude_objects_and_are_not_labelled(composer):
             elif gt0["boxes"][i, 2] <= SMALL // 2:  # behind the wall, wholly in the left half: hidden
                 assert len(match) == 0
                 dropped += 1
-            elif len(match):  # behind it and kept: only its part right of the wall is seen
+            elif len(match) and gt0["boxes"][i, 0] < SMALL // 2:  # partly behind it, kept: its right part seen
                 k = int(match[0])
-                assert gt1["boxes"][k, 0] >= SMALL // 2
+                if box == "whole":  # the box of the whole object, hidden part and all
+                    assert torch.equal(gt1["boxes"][k], gt0["boxes"][i])
+                else:  # the box of what is seen
+                    assert gt1["boxes"][k, 0] >= SMALL // 2
                 assert gt1["visib_fract"][k] <= gt0["visib_fract"][i] + 1e-6
                 assert gt1["visib_fract"][k] >= walled.config.min_visib_fract
                 far += 1
@@ -322,7 +326,27 @@ def test_randomized_batches_are_a_function_of_the_generator(composer):
     ("procedural_background_p", 1.5, "procedural_background_p must be in"),
     ("max_distractors", -1, "max_distractors must be >= 0"),
     ("distractor_size", (0.4, 0.1), "distractor_size must be"),
+    ("box", "amodal", "box must be one of"),
 ])
 def test_randomization_settings_are_checked(field, value, message):
     with pytest.raises(ValueError, match=message):
         CompositionConfig(image_size=64, **{field: value})
+
+
+def test_clustered_images_gather_their_objects_around_one_point(composer):
+    """cluster_p = 1: each image's objects lie about one point, each off it by a normal of cluster_spread of
+    the side per axis (so two are off each other by sqrt(2) times that); cluster_p = 0.5: about half the
+    images are gathered."""
+    spread = 0.05
+
+    def offsets(cluster_p, seed=7, images=200, group=3):
+        c = _small(composer, cluster_p=cluster_p, cluster_spread=spread)
+        t = c.sample_poses(torch.Generator().manual_seed(seed), images * group, group=group)["t"]
+        pixels = (t @ c.K.T)[:, :2] / t[:, 2:]
+        return (pixels.reshape(images, group, 2)[:, 1:] - pixels.reshape(images, group, 2)[:, :1]) / SMALL
+
+    gathered = offsets(1.0)
+    assert gathered.std().item() == pytest.approx(math.sqrt(2) * spread, rel=0.1)
+    assert offsets(0.0).std() > 0.3  # uniform over the image: a side's std of a difference is ~0.43
+    half = (offsets(0.5).abs().amax((1, 2)) < 4 * spread).float().mean().item()
+    assert 0.4 < half < 0.6

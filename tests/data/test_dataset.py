@@ -53,3 +53,26 @@ def test_make_sample_labels_each_instance_at_its_own_position(labeler):
     assert sample["views"][0] == sample["views"][1] and sample["inplanes"][0] == sample["inplanes"][1]
     on_axis = nearest_view_inplane(R, labeler.views, labeler.inplanes)
     assert (on_axis.view_idx[1], on_axis.inplane_idx[1]) != (sample["views"][1], sample["inplanes"][1])
+
+
+def test_make_sample_boxes_are_the_whole_objects_clipped_or_the_visible_parts(labeler):
+    """A half-hidden instance reaching past the left border: the whole box is bbox_obj clipped to the image,
+    the visible one bbox_visib; both scaled with the image, and an instance with nothing visible is left out."""
+    eye, t = np.eye(3), np.array([0.0, 0.0, 0.6])
+    instances = (
+        GtInstance(4, eye, t, bbox_obj=np.array([-20.0, 100.0, 120.0, 200.0]),
+                   bbox_visib=np.array([60.0, 100.0, 120.0, 180.0]), visib_fract=0.4),
+        GtInstance(4, eye, t, bbox_obj=np.array([300.0, 300.0, 340.0, 330.0]),
+                   bbox_visib=np.array([0.0, 0.0, 0.0, 0.0]), visib_fract=0.0),
+    )
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    image = torch.zeros(3, 480, 640)
+    whole = make_sample(image, K, instances, labeler, image_size=None)
+    assert whole["boxes"].tolist() == [[0.0, 100.0, 120.0, 200.0]]
+    assert whole["visib_fract"].tolist() == pytest.approx([0.4])
+    visible = make_sample(image, K, instances, labeler, image_size=None, box="visible")
+    assert visible["boxes"].tolist() == [[60.0, 100.0, 120.0, 180.0]]
+    half = make_sample(image, K, instances, labeler, image_size=320)  # 640 x 480 -> 320 x 320
+    assert half["boxes"].tolist()[0] == pytest.approx([0.0, 100 * 2 / 3, 60.0, 200 * 2 / 3])
+    with pytest.raises(ValueError, match="box must be one of"):
+        make_sample(image, K, instances, labeler, image_size=None, box="amodal")
