@@ -29,6 +29,8 @@ scene:
   min_visib_fract: 0.3
   min_visib_pixels: 50
   border_margin: 0.05
+  cluster_p: 0.0         # share of scenes whose objects gather around one point, so they hide each other, ...
+  cluster_spread: 0.12   # ... each off it by a normal of this fraction of the image's side per axis
   max_distractors: 0     # 0..N textured clutter shapes per scene (unlabelled; they occlude and are occluded)
   distractor_size: [0.04, 0.15]   # their largest side, metres
   photometric: false     # the training's photometric augmentation (conf/augment/photometric's defaults)

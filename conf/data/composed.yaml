@@ -20,7 +20,5 @@ compose:
   procedural_background_p: 0.3  # share of backgrounds (and distractor fills) that are procedural textures
   max_distractors: 3       # unlabelled textured shapes per image (0..3) at random depths: they occlude
   distractor_size: [0.1, 0.4]  # a distractor's diameter, fraction of the image side
-  cluster_p: 0.0           # share of images whose objects gather around one point (so they hide each other), ...
-  cluster_spread: 0.12     # ... each off it by a normal of this fraction of the image side per axis
   max_backgrounds: 256     # photos held on the device (a random choice of a larger folder)
   prefetch: true           # compose the next batch in a background thread during the training step

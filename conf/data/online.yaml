@@ -23,3 +23,5 @@ scene:                   # further ssd6d.data.synth.SceneConfig fields
   min_visib_fract: 0.3
   min_visib_pixels: 50
   border_margin: 0.05
+  cluster_p: 0.0         # share of scenes whose objects gather around one point, so they hide each other, ...
+  cluster_spread: 0.12   # ... each off it by a normal of this fraction of the image's side per axis

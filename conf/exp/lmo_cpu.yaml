@@ -29,14 +29,14 @@ data:
     distance_range: [0.6, 1.5]   # a tabletop Kinect's range (BOP's LM-O test depths: 0.35-1.5 m)
     min_visib_fract: 0.1  # LM-O's targets go down to 0.1 visible (BOP's rule); a third of them under 0.5
     min_visib_pixels: 30
+    cluster_p: 0.5        # half the scenes gather their objects, so they hide each other as on LM-O's table: of the
+                          # composed instances 34 % are under half visible (without: 23 %, and of those wholly in
+                          # the tile 7 %, now 18 %); LM-O's 20 real frames: 22 % of the targets
   compose:
     bank_view_level: 2    # 89 views: appearances between the label views are seen too
     num_lights: 4
     max_lights: 3
     material_jitter: true
-    cluster_p: 0.5        # half the scenes gather their objects, so they hide each other as on LM-O's table: of the
-                          # composed instances 34 % are under half visible (without: 23 %, and of those wholly in
-                          # the tile 7 %, now 18 %); LM-O's 20 real frames: 22 % of the targets
 
 model:
   image_size: 256
@@ -51,13 +51,14 @@ optim:
     lr: 1.0e-3
 
 train:
-  steps: 2600
+  steps: 4000          # 2600 until 2026-12-19 (validation view accuracy still rising at its end)
   batch_size: 8
   num_workers: 1
   log_every: 20
   val_every: 500
   checkpoint_every: 250
-  max_minutes: 110     # a cap: 2600 steps take ~72 min on two quiet cores (0.6 steps/s)
+  max_minutes: 120     # a cap: 4000 steps take ~35 min on 2026-12-19's two cores (1.9 steps/s), ~110 min
+                       # on 2026-12-17's (0.6 steps/s)
 
 test:
   root: ${data.root}

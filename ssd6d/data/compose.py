@@ -40,7 +40,7 @@ from kornia.geometry.transform import crop_and_resize, warp_perspective
 from torch import Tensor
 
 from ssd6d.data.dataset import PoseLabeler, check_box_kind
-from ssd6d.data.synth import check_counts_and_distances
+from ssd6d.data.synth import check_clustering, check_counts_and_distances
 from ssd6d.data.textures import procedural_textures, random_shape_alphas
 from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
 from ssd6d.render.view_bank import ViewBank
@@ -70,7 +70,8 @@ class CompositionConfig:
     distractor_size: tuple[float, float] = (0.1, 0.4)  # diameter of a distractor's circumcircle / image side
     box: str = "whole"  # each instance's box: of its whole silhouette ("whole") or of its visible part ("visible")
     # a share of the images (cluster_p) place their objects around one random point, each off it by a normal
-    # of cluster_spread of the image side per axis: objects hide each other, as on LM-O's tabletop
+    # of cluster_spread of the image side per axis: objects hide each other, as on LM-O's tabletop (as
+    # ssd6d.data.synth.SceneConfig's)
     cluster_p: float = 0.0
     cluster_spread: float = 0.12
 
@@ -80,9 +81,7 @@ class CompositionConfig:
         for name in ("instance_gain_jitter", "background_color_jitter"):
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
-        if not 0 <= self.cluster_p <= 1 or self.cluster_spread <= 0:
-            raise ValueError(f"cluster_p must be in [0, 1] and cluster_spread > 0, got {self.cluster_p}, "
-                             f"{self.cluster_spread}")
+        check_clustering(self.cluster_p, self.cluster_spread)
         if not 0 <= self.procedural_background_p <= 1:
             raise ValueError(f"procedural_background_p must be in [0, 1], got {self.procedural_background_p}")
         if self.max_distractors < 0:

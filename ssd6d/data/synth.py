@@ -72,6 +72,11 @@ class SceneConfig:
     # The object's centre is sampled within this margin (fraction of the image) around the image,
     # so objects cut by the border appear too.
     border_margin: float = 0.05
+    # A share cluster_p of the scenes gathers its objects around one random point of the image (each off it
+    # by a normal of cluster_spread of the image's side per axis), so they hide each other as on LM-O's
+    # tabletop; the others spread them uniformly.
+    cluster_p: float = 0.0
+    cluster_spread: float = 0.12
     # Clutter: 0..max_distractors textured shapes (boxes, cylinders, ellipsoids, capsules; largest side in
     # distractor_size metres), each beside a random object and mostly in front of it (as on LM-O's crowded
     # tabletops): they occlude and are occluded, and are not labelled.
@@ -81,6 +86,7 @@ class SceneConfig:
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
+        check_clustering(self.cluster_p, self.cluster_spread)
         lo, hi = self.distractor_size
         if self.max_distractors < 0 or not 0 < lo <= hi:
             raise ValueError(f"need max_distractors >= 0 and 0 < distractor_size[0] <= [1] metres, got "
@@ -127,14 +133,24 @@ def sample_ray_relative_rotations(rng: np.random.Generator, n: int, config: Scen
     return R
 
 
-def sample_poses(rng: np.random.Generator, n: int, config: SceneConfig, K: np.ndarray):
+def check_clustering(cluster_p: float, cluster_spread: float) -> None:
+    if not 0 <= cluster_p <= 1 or cluster_spread <= 0:
+        raise ValueError(f"cluster_p must be in [0, 1] and cluster_spread > 0, got {cluster_p}, {cluster_spread}")
+
+
+def sample_poses(rng: np.random.Generator, n: int, config: SceneConfig, K: np.ndarray, cluster: bool = False):
     """Random poses as the picture shows them: a ray-relative rotation ``R_rel`` (see
     ``sample_ray_relative_rotations``), the centre anywhere in the image (with a margin around it), depth
-    uniform in the distance range, and ``R = R_ray(t) @ R_rel``. Returns R (n, 3, 3), t (n, 3) metres."""
+    uniform in the distance range, and ``R = R_ray(t) @ R_rel``. ``cluster``: the scene's objects, so with
+    probability ``cluster_p`` gathered around one point (``SceneConfig``). Returns R (n, 3, 3), t (n, 3) metres."""
     R_rel = sample_ray_relative_rotations(rng, n, config)
     m = config.border_margin
-    u = rng.uniform(-m, 1 + m, size=n) * config.width
-    v = rng.uniform(-m, 1 + m, size=n) * config.height
+    u = rng.uniform(-m, 1 + m, size=n)
+    v = rng.uniform(-m, 1 + m, size=n)
+    if cluster and config.cluster_p > 0 and rng.uniform() < config.cluster_p:  # no draw when off: streams stay
+        centre = rng.uniform(-m, 1 + m, size=2)
+        u, v = (np.clip(c + config.cluster_spread * rng.normal(size=n), -m, 1 + m) for c in centre)
+    u, v = u * config.width, v * config.height
     z = rng.uniform(*config.distance_range, size=n)
     uv = torch.from_numpy(np.stack([u, v], axis=1))[None]
     t = backproject_points(uv, torch.from_numpy(z)[None], torch.from_numpy(np.asarray(K, np.float64)))[0].numpy()
@@ -251,7 +267,7 @@ class SceneGenerator:
         rng = np.random.default_rng([seed, index])
         n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
         obj_ids = [self.obj_ids[i] for i in rng.integers(len(self.obj_ids), size=n)]
-        R, t = sample_poses(rng, n, cfg, self.K)
+        R, t = sample_poses(rng, n, cfg, self.K, cluster=True)
         light = random_light(rng)
         background = self.backgrounds.sample(rng, cfg.width, cfg.height)
         clutter = self._distractors(rng, t)  # draws nothing without distractors: older streams stay as they were

@@ -186,6 +186,7 @@ class SyntheticTrainingData:
             distance_range=scene.distance_range, border_margin=scene.border_margin,
             inplane_min_deg=scene.views.inplane_min_deg, inplane_max_deg=scene.views.inplane_max_deg,
             min_visib_fract=scene.min_visib_fract, min_visib_pixels=scene.min_visib_pixels, box=self.box,
+            cluster_p=scene.cluster_p, cluster_spread=scene.cluster_spread,
             **{key: tuple(v) if isinstance(v, list) else v for key, v in self.compose.items()
                if key not in _BANK_AND_RUNTIME_KEYS},
         )

@@ -299,3 +299,26 @@ def test_distractor_settings_are_checked():
         SceneConfig(max_distractors=-1)
     with pytest.raises(ValueError, match="distractor_size"):
         SceneConfig(distractor_size=(0.1, 0.05))
+
+
+def test_clustered_scenes_gather_their_objects_and_leave_the_stream_alone_when_off():
+    """cluster_p = 1: a scene's objects project about one point, each off it by a normal of cluster_spread of
+    the image's side per axis; cluster_p = 0 draws what the stream drew before the option existed."""
+    K = scaled_kinect_K(640, 480)
+
+    def pixels(config, seed):
+        _, t = sample_poses(np.random.default_rng(seed), 6, config, K, cluster=True)
+        uv = (t @ K.T)[:, :2] / t[:, 2:]
+        return uv / [640, 480]
+
+    spread = 0.05
+    gathered = np.stack([pixels(SceneConfig(cluster_p=1.0, cluster_spread=spread), s) for s in range(200)])
+    offsets = gathered - gathered.mean(1, keepdims=True)
+    assert offsets.std() == pytest.approx(spread * np.sqrt(5 / 6), rel=0.1)  # about the sample mean of 6
+    plain = np.stack([pixels(SceneConfig(), s) for s in range(200)])
+    assert (plain - plain.mean(1, keepdims=True)).std() > 0.2  # uniform over the image
+    R0, t0 = sample_poses(np.random.default_rng(3), 6, SceneConfig(), K)
+    R1, t1 = sample_poses(np.random.default_rng(3), 6, SceneConfig(cluster_p=0.0), K, cluster=True)
+    assert np.array_equal(R0, R1) and np.array_equal(t0, t1)
+    with pytest.raises(ValueError, match="cluster_p must be in"):
+        SceneConfig(cluster_p=1.5)
