@@ -5,7 +5,8 @@
 # best.pt is chosen on held-out synthetic renders). ImageNet EfficientNet-Lite0, frozen, with two-layer
 # heads, at 256 px on 320 x 240 tiles of the camera (detection tiles test images the same way); batches
 # composed from a level-2 view bank under randomized lights and materials, over randomized backgrounds with
-# distractors (conf/data/composed.yaml). Resumable: resume=<run dir>.
+# distractors (conf/data/composed.yaml), half of them with their objects gathered so they hide each other;
+# boxes of the whole objects (data.box: whole, the default). Resumable: resume=<run dir>.
 # docs/lmo_cpu.md: the shipped checkpoint (ssd6d/assets/checkpoints/lmo.pt), its curves and real-frame scores.
 defaults:
   - override /model: lite0
