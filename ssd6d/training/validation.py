@@ -29,6 +29,9 @@ from ssd6d.eval.stages import VISIBILITY_BINS
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
 from ssd6d.training.batches import TrainingBatch
 
+# (metric name, lo, hi) of each visible-fraction bin of the stage report: recall_visib_0-0.5, ...
+VISIBILITY_KEYS = tuple((f"recall_visib_{lo:g}-{min(hi, 1):g}", lo, hi) for _, lo, hi in VISIBILITY_BINS)
+
 
 class ValidationResult(NamedTuple):
     metrics: dict[str, float]
@@ -109,10 +112,10 @@ def validate(
         found[matched[matched >= 0]] = True
         visib = torch.cat([g.get("visib_fract", torch.full((len(g["labels"]),), math.nan)).float()
                            for g in batch.ground_truth])
-        for name, lo, hi in VISIBILITY_BINS:
+        for key, lo, hi in VISIBILITY_KEYS:
             in_bin = (visib >= lo) & (visib < hi)
-            sums[f"recall_visib_{lo:g}-{min(hi, 1):g}/found"] += float(found[in_bin].sum())
-            sums[f"recall_visib_{lo:g}-{min(hi, 1):g}/count"] += float(in_bin.sum())
+            sums[f"{key}/found"] += float(found[in_bin].sum())
+            sums[f"{key}/count"] += float(in_bin.sum())
         num_detections += len(detections.scores)
         num_gt += sum(len(g["labels"]) for g in batch.ground_truth)
         for i in range(min(num_pictures - len(pictures), len(batch.images))):
@@ -129,8 +132,7 @@ def validate(
     metrics["val/precision"] = true_positives / max(num_detections, 1)
     metrics["val/recall"] = true_positives / max(num_gt, 1)
     metrics["val/f1"] = 2 * true_positives / max(num_detections + num_gt, 1)
-    for name, lo, hi in VISIBILITY_BINS:
-        key = f"recall_visib_{lo:g}-{min(hi, 1):g}"
+    for key, _, _ in VISIBILITY_KEYS:
         if sums[f"{key}/count"]:
             metrics[f"val/{key}"] = sums[f"{key}/found"] / sums[f"{key}/count"]
     metrics["val/num_positive_boxes"] = float(num_positive)

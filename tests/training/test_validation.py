@@ -90,3 +90,16 @@ def test_half_the_objects_found(batch):
     assert m["val/precision"] == 1.0
     assert m["val/recall"] == pytest.approx(2 / 3)
     assert m["val/f1"] == pytest.approx(2 * 2 / (2 + 3))
+
+
+def test_recall_by_visible_fraction_counts_each_bin_on_its_own():
+    """Visible fractions 0.9 and 0.6 in the first image, 0.3 in the second; the second image's object becomes
+    background, so the bin under 0.5 finds none of its one and the others all of theirs."""
+    samples = [dict(SAMPLES[0], visib_fract=torch.tensor([0.9, 0.6])), dict(SAMPLES[1], visib_fract=torch.tensor([0.3]))]
+    batch = CollateWithTargets(PRIORS)(samples)
+    outputs = oracle_outputs(batch.targets)
+    outputs["cls_logits"][1] = 10.0 * F.one_hot(torch.zeros(len(PRIORS), dtype=torch.long), C + 1).float()
+    m = run(outputs, batch, num_pictures=1).metrics
+    assert (m["val/recall_visib_0-0.5"], m["val/recall_visib_0.5-0.8"], m["val/recall_visib_0.8-1"]) == (0.0, 1.0, 1.0)
+    plain = CollateWithTargets(PRIORS)(SAMPLES)  # no visible fractions given: no such recall reported
+    assert not any(key.startswith("val/recall_visib") for key in run(oracle_outputs(plain.targets), plain).metrics)
