@@ -7,6 +7,11 @@ the 4 box offsets (``ssd6d.geometry.boxes`` encoding); ``pos``: the default boxe
 (``ssd6d.data.targets``); ``N``: the number of positives in the batch (1 when there are none, so the loss
 stays defined). View and in-plane targets are already symmetry-canonical; nothing special here.
 
+With a box pose head (``ssd6d.model.box_pose``) the predictions also hold ``box_view_logits`` (N, V) and
+``box_inplane_logits`` (N, R) of the N training instances, and ``forward`` gets their ``box_targets`` (views (N,),
+in-plane bins (N,)): ``total`` adds ``beta loss_box_view + gamma loss_box_inplane``, cross-entropies averaged
+over the instances. The SSD heads' view terms stay (the single-shot decision is still trained and measured).
+
 Hard-negative mining, per image: the negatives with the highest background cross-entropy,
 ``floor(neg_pos_ratio * num_positives)`` of them (1:2 by default). An image without positives (no
 object, or none matched) contributes its ``negatives_per_empty_image`` hardest negatives, so empty
@@ -61,7 +66,8 @@ class SSD6DLoss(nn.Module):
         self.alpha, self.beta, self.gamma = alpha, beta, gamma
         self.neg_pos_ratio, self.negatives_per_empty_image = neg_pos_ratio, negatives_per_empty_image
 
-    def forward(self, predictions: dict[str, torch.Tensor], targets: Targets) -> dict[str, torch.Tensor]:
+    def forward(self, predictions: dict[str, torch.Tensor], targets: Targets,
+                box_targets: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         cls_logits = predictions["cls_logits"]
         if (
             cls_logits.shape[:2] != targets.labels.shape
@@ -77,7 +83,7 @@ class SSD6DLoss(nn.Module):
         negative = hard_negative_mask(cls_loss, positive, self.neg_pos_ratio, self.negatives_per_empty_image)
         num_pos = positive.sum()
         n = num_pos.clamp(min=1).to(cls_loss.dtype)
-        pos_predictions = {key: value[positive] for key, value in predictions.items()}
+        pos_predictions = {key: predictions[key][positive] for key in ("box_offsets", "view_logits", "inplane_logits")}
         parts = {
             "loss_cls_pos": cls_loss[positive].sum() / n,
             "loss_cls_neg": cls_loss[negative].sum() / n,
@@ -101,4 +107,12 @@ class SSD6DLoss(nn.Module):
             + self.beta * parts["loss_view"]
             + self.gamma * parts["loss_inplane"]
         )
+        if "box_view_logits" in predictions:
+            if box_targets is None:
+                raise ValueError("the network has a box pose head: give box_targets (views, inplanes) of its boxes")
+            views, inplanes = box_targets
+            parts["loss_box_view"] = F.cross_entropy(predictions["box_view_logits"], views) if len(views) else total * 0
+            parts["loss_box_inplane"] = (F.cross_entropy(predictions["box_inplane_logits"], inplanes) if len(views)
+                                         else total * 0)
+            total = total + self.beta * parts["loss_box_view"] + self.gamma * parts["loss_box_inplane"]
         return dict(total=total, **parts, num_pos=num_pos)

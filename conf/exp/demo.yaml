@@ -2,8 +2,9 @@
 # A CPU-sized run: python -m ssd6d.train +exp=demo   (the three LM-O models shipped in ssd6d/assets)
 # ImageNet EfficientNet-Lite0 (frozen; trained: its extra layers and two-layer heads) at 128 px, coarse
 # views (level 1 hemisphere: 25 views), in-plane -30..30 every 15 (5 bins), batches composed from a level-2
-# view bank (89 views, so views between the label views are seen too). docs/view_accuracy.md: what each
-# of these choices did to the validation view accuracy at the same budget.
+# view bank (89 views, so views between the label views are seen too); views and in-plane angles decided by
+# a head that sees each box (model.box_pose). docs/view_accuracy.md: what each of these choices did to the
+# validation view accuracy at the same budget.
 defaults:
   - override /model: lite0
   - override /optim: adam_cosine
@@ -41,6 +42,8 @@ model:
   image_size: 128
   trainable_stages: 0    # frozen: three times the steps of fine-tuning its last four stages, as accurate per step
   head_channels: 128
+  box_pose: crop         # the pool's views from each box cut out at 96 px (ssd6d.model.box_pose): validation view
+                         # accuracy 0.17 -> 0.42 (docs/view_accuracy.md)
 
 # Sized for two CPU cores: one intra-op thread for the step, the other core composes the next batch (and a
 # loader worker renders the validation scenes once). With two threads each step waits on a busy core.

@@ -12,3 +12,5 @@ trainable_stages: 2      # ... except the last 2 of its 7 stages; 0 = train only
 aspect_ratios: null      # null = SSD300's per-map ratios
 scales: null             # null = linear 0.1..0.9
 head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each map's predictor
+box_pose: null           # null = views from the SSD heads (the paper); crop | roi: a head that sees each box (ssd6d.model.box_pose)
+box_pose_crop: 96        # box_pose=crop: the crops' side in pixels

@@ -12,7 +12,7 @@ thresholds), so it also decodes outputs that did not come from a network (the or
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -23,7 +23,7 @@ from ssd6d.geometry.boxes import DEFAULT_VARIANCES
 from ssd6d.geometry.camera import check_intrinsics
 from ssd6d.geometry.symmetry import symmetric_view_mask, symmetry_rotations
 from ssd6d.infer.config import DecoderConfig
-from ssd6d.infer.decode import class_thresholds, decode_detections
+from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.pool import hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
@@ -126,11 +126,14 @@ class PoseDecoder:
         return min(self.config.top_views, len(self.views)) * min(self.config.top_inplanes, len(self.inplanes))
 
     def decode(
-        self, outputs: Mapping[str, Tensor], K: Tensor, image_size: tuple[int, int]
+        self, outputs: Mapping[str, Tensor], K: Tensor, image_size: tuple[int, int],
+        pose_logits: Callable[[BoxDetections], tuple[Tensor, Tensor]] | None = None,
     ) -> list[Detections]:
         """Detections of a batch from network outputs (``SSD6D.forward``'s dict, (B, A, ...)).
 
         K: (B, 3, 3) or (3, 3) intrinsics of the original images; image_size: their (W, H).
+        pose_logits: the kept boxes (``BoxDetections``, network-input pixels) -> their view (N, V) and
+        in-plane (N, R) logits (a box pose head's); None = the SSD heads' at each box's default box.
         """
         missing = [key for key in OUTPUT_KEYS if key not in outputs]
         if missing:
@@ -151,6 +154,11 @@ class PoseDecoder:
             self.variances,
             self.config.max_per_class,
         )
+        if pose_logits is None:
+            view_logits = outputs["view_logits"][kept.image_idx, kept.prior_idx]
+            inplane_logits = outputs["inplane_logits"][kept.image_idx, kept.prior_idx]
+        else:
+            view_logits, inplane_logits = pose_logits(kept)
         width, height = image_size
         scale = kept.boxes.new_tensor([width, height, width, height]) / self.input_size
         boxes = kept.boxes * scale
@@ -158,8 +166,8 @@ class PoseDecoder:
             boxes,
             K[kept.image_idx].to(boxes),
             kept.labels,
-            outputs["view_logits"][kept.image_idx, kept.prior_idx],
-            outputs["inplane_logits"][kept.image_idx, kept.prior_idx],
+            view_logits,
+            inplane_logits,
             self.rotations,
             self.diag,
             self.centre_offset,
@@ -241,7 +249,7 @@ class Detector:
         images, K = images.to(device), K.to(device)
         n = self.tiles
         if n == 1:
-            return self.decoder.decode(self.model(self.network_input(images)), K, (width, height))
+            return self.decode(self.network_input(images), K, (width, height))
         K = check_intrinsics(K.float())
         if len(K) not in (1, len(images)):
             raise ValueError(f"K has batch size {len(K)}, expected 1 or {len(images)}")
@@ -249,11 +257,21 @@ class Detector:
         windows = tile_windows(width, height, n)  # (T, 4)
         (x0, y0, x1, y1), T = windows[0].tolist(), len(windows)  # all tiles have the first one's size
         crops = torch.stack([images[..., b:b + y1 - y0, a:a + x1 - x0] for a, b in windows[:, :2].tolist()], 1)
-        outputs = self.model(self.network_input(crops.flatten(0, 1)))
-        tiles = self.decoder.decode(outputs, tile_intrinsics(K, windows).flatten(0, 1), (x1 - x0, y1 - y0))
+        tiles = self.decode(self.network_input(crops.flatten(0, 1)), tile_intrinsics(K, windows).flatten(0, 1),
+                            (x1 - x0, y1 - y0))
         config = self.decoder.config
         return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), config.nms_iou, config.top_k,
                             config.max_per_class) for i in range(len(images))]
+
+    def decode(self, network_input: Tensor, K: Tensor, image_size: tuple[int, int]) -> list[Detections]:
+        """The network on its input (B, 3, S, S), decoded; the pool's views from the box pose head where the
+        network has one."""
+        outputs = self.model(network_input)
+        pose_logits = None
+        if getattr(self.model, "box_pose", None) is not None:
+            def pose_logits(kept: BoxDetections) -> tuple[Tensor, Tensor]:
+                return self.model.box_pose_logits(network_input, outputs, kept.image_idx, kept.boxes)
+        return self.decoder.decode(outputs, K, image_size, pose_logits)
 
     def network_input(self, images: Tensor) -> Tensor:
         S = self.image_size

@@ -263,17 +263,20 @@ class InceptionV4Backbone(FreezableBackbone):
         s5 = _conv_size(s9, padding=1)
         return _check_sizes("inception_v4", image_size, [s71, s35, s17, s9, s5, _conv_size(s5, padding=1)])
 
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        maps = []
+    def forward(self, x: torch.Tensor, num_maps: int | None = None) -> list[torch.Tensor]:
+        """The six maps, or only the ``num_maps`` finest (the layers after them do not run)."""
+        maps, wanted = [], num_maps or len(self.out_channels)
         for index, block in enumerate(self.features):
             x = block(x)
             if index == self.TAPS[0]:
                 maps.append(self.map71(x))
             elif index in self.TAPS:
                 maps.append(x)
+            if len(maps) == wanted:
+                return maps
         maps.append(self.map5(x))
         maps.append(self.map3(maps[-1]))
-        return maps
+        return maps[:wanted]
 
 
 class TimmPyramidBackbone(FreezableBackbone):
@@ -331,11 +334,13 @@ class TimmPyramidBackbone(FreezableBackbone):
             sizes.append(s)
         return _check_sizes(self.model_name, image_size, sizes)
 
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+    def forward(self, x: torch.Tensor, num_maps: int | None = None) -> list[torch.Tensor]:
+        """The six maps, or only the ``num_maps`` finest (the layers after them do not run)."""
         maps = self.body(x)
-        for extra in self.extras:
+        wanted = num_maps or len(self.out_channels)
+        for extra in self.extras[:max(wanted - len(maps), 0)]:
             maps.append(extra(maps[-1]))
-        return maps
+        return maps[:wanted]
 
 
 BACKBONES: dict[str, Callable[..., FreezableBackbone]] = {

@@ -9,6 +9,11 @@ normalised inside with the backbone's mean/std) and returns raw tensors, no loss
     box_offsets (B, A, 4)    ssd6d.geometry.boxes encoding relative to ``priors(S)``
 
 with ``A = num_default_boxes(S)`` default boxes, ``priors(S)`` (A, 4) xyxy pixels in the same order.
+
+With a box pose head (``box_pose="crop"`` or ``"roi"``, ``ssd6d.model.box_pose``) the pool's views and in-plane
+angles come from it instead, per detected box: ``forward`` also returns ``pose_maps`` (the backbone's maps, for
+``box_pose_logits``), and given ``boxes`` (one (n_i, 4) tensor per image, xyxy input pixels: the training
+instances) ``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R) of them, images in order.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import torch
 from torch import nn
 
 from ssd6d.model.backbone import FreezableBackbone
+from ssd6d.model.box_pose import NUM_MAPS, BoxPoseHead, flat_boxes
 from ssd6d.model.heads import PredictionHeads
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, boxes_per_location, default_boxes, linear_scales
 
@@ -24,7 +30,9 @@ from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, boxes_per_location, defaul
 class SSD6D(nn.Module):
     """SSD-6D. ``aspect_ratios`` (one list per map, default ``DEFAULT_ASPECT_RATIOS`` for six maps) fixes
     the boxes per location; ``scales`` (maps + 1 fractions of the image side) default to ``linear_scales``;
-    ``head_channels``: see ``PredictionHeads`` (0 = the paper's single 3x3 convolution per map).
+    ``head_channels``: see ``PredictionHeads`` (0 = the paper's single 3x3 convolution per map);
+    ``box_pose``: None (the paper's: views from the SSD heads), ``"crop"`` or ``"roi"`` (``BoxPoseHead``, with
+    crops of ``box_pose_crop`` pixels).
     """
 
     def __init__(
@@ -36,6 +44,8 @@ class SSD6D(nn.Module):
         aspect_ratios: list[list[float]] | None = None,
         scales: list[float] | None = None,
         head_channels: int = 0,
+        box_pose: str | None = None,
+        box_pose_crop: int = 96,
     ):
         super().__init__()
         num_maps = len(backbone.out_channels)
@@ -61,6 +71,8 @@ class SSD6D(nn.Module):
             num_inplanes,
             head_channels,
         )
+        self.box_pose = (None if box_pose is None else
+                         BoxPoseHead(backbone.out_channels, num_views, num_inplanes, box_pose, box_pose_crop))
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
         self._priors: dict[int, torch.Tensor] = {}
@@ -89,15 +101,35 @@ class SSD6D(nn.Module):
             f"default_boxes@{size}={self.num_default_boxes(size)}"
         )
 
-    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+    def backbone_maps(self, images: torch.Tensor, num_maps: int | None = None) -> list[torch.Tensor]:
+        """The backbone's maps (all, or the ``num_maps`` finest) of [0, 1] RGB images (normalised here)."""
+        return self.backbone((images - self.mean) / self.std, num_maps)
+
+    def forward(self, images: torch.Tensor, boxes: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         if images.ndim != 4 or images.shape[1] != 3 or images.shape[2] != images.shape[3]:
             raise ValueError(f"expected square RGB images (B, 3, S, S), got {tuple(images.shape)}")
         self.backbone.feature_sizes(images.shape[-1])  # a clear error for images too small for the backbone
-        maps = self.backbone((images - self.mean) / self.std)
+        maps = self.backbone_maps(images)
         cls_logits, view_logits, inplane_logits, box_offsets = self.heads(maps)
-        return {
+        outputs = {
             "cls_logits": cls_logits,
             "view_logits": view_logits,
             "inplane_logits": inplane_logits,
             "box_offsets": box_offsets,
         }
+        if self.box_pose is not None:
+            outputs["pose_maps"] = maps[:NUM_MAPS]
+            if boxes is not None:
+                image_idx, flat = flat_boxes(boxes)
+                outputs["box_view_logits"], outputs["box_inplane_logits"] = self.box_pose_logits(
+                    images, outputs, image_idx, flat)
+        return outputs
+
+    def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor,
+                        boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """View (N, V) and in-plane (N, R) logits of boxes (N, 4) xyxy in images[image_idx] (the network input
+        that gave ``outputs``), from the box pose head."""
+        if self.box_pose is None:
+            raise ValueError("this network has no box pose head (box_pose=None): its views come from the SSD heads")
+        return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes,
+                             lambda crops: self.backbone_maps(crops, NUM_MAPS))

@@ -17,6 +17,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ssd6d.data.dataset import collate_detection
 from ssd6d.data.targets import Targets, assign_targets_batch
+from ssd6d.model.box_pose import jitter_boxes
 
 
 class TrainingBatch(NamedTuple):
@@ -28,6 +29,18 @@ class TrainingBatch(NamedTuple):
         """Images and targets on ``device`` (ground truth stays where it is: it is only read for metrics)."""
         targets = Targets(*(field.to(device, non_blocking=True) for field in self.targets))
         return TrainingBatch(self.images.to(device, non_blocking=True), self.ground_truth, targets)
+
+
+def instance_pose_targets(ground_truth: list[dict], device: torch.device | str,
+                          jitter: float = 0.0) -> tuple[list[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    """The instances of a batch for a box pose head (``ssd6d.model.box_pose``): their boxes, one (n_i, 4) tensor
+    per image on ``device`` (corners moved by up to ``jitter`` of the box size, ``jitter_boxes``: a detector's
+    boxes), and their (views (N,), inplanes (N,)) labels, images in order."""
+    boxes = [g["boxes"].float() for g in ground_truth]
+    if jitter > 0:
+        boxes = [jitter_boxes(b, amount=jitter) for b in boxes]
+    labels = tuple(torch.cat([g[key] for g in ground_truth]).to(device) for key in ("views", "inplanes"))
+    return [b.to(device) for b in boxes], labels
 
 
 class CollateWithTargets:

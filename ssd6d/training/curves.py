@@ -2,7 +2,8 @@
 
 ``python -m ssd6d.training.curves out.png runs/<a> [runs/<b> ...]`` draws, for each run, the training loss
 (total and view terms, smoothed) against the validation loss on the held-out full renders, and the
-validation view / in-plane accuracy and F1: a validation loss that rises while the training loss falls
+validation view / in-plane accuracy (of the SSD heads, and of a box pose head where
+the run has one) and F1: a validation loss that rises while the training loss falls
 is the failure this picture is for.
 """
 
@@ -16,10 +17,13 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 PANELS = (  # title, [(tag, style label)]
     ("total loss", [("loss/total", "train"), ("val/loss_total", "validation")]),
-    ("view loss", [("loss/view", "train"), ("val/loss_view", "validation")]),
-    ("in-plane loss", [("loss/inplane", "train"), ("val/loss_inplane", "validation")]),
+    ("view loss", [("loss/view", "train"), ("val/loss_view", "validation"),
+                   ("loss/box_view", "train, box head"), ("val/loss_box_view", "validation, box head")]),
+    ("in-plane loss", [("loss/inplane", "train"), ("val/loss_inplane", "validation"),
+                       ("loss/box_inplane", "train, box head"), ("val/loss_box_inplane", "validation, box head")]),
     ("validation accuracy / F1", [("val/view_accuracy", "view"), ("val/inplane_accuracy", "in-plane"),
-                                  ("val/f1", "F1")]),
+                                  ("val/box_view_accuracy", "view, box head"),
+                                  ("val/box_inplane_accuracy", "in-plane, box head"), ("val/f1", "F1")]),
 )
 
 

@@ -32,8 +32,9 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from ssd6d.model.box_pose import TRAINING_JITTER
 from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
-from ssd6d.training.batches import TrainingBatch
+from ssd6d.training.batches import TrainingBatch, instance_pose_targets
 from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST, PREVIOUS, check_resumable, setting_changes
 from ssd6d.training.distributed import (
     DistributedContext,
@@ -248,7 +249,11 @@ class Trainer:
         batch = batch.to(self.context.device)
         with torch.no_grad():
             images = self.augment(batch.images)
-        losses = self.loss_fn(self.model(images), batch.targets)
+        if getattr(unwrap_model(self.model), "box_pose", None) is None:
+            losses = self.loss_fn(self.model(images), batch.targets)
+        else:  # the box pose head learns from the instances' boxes, moved as a detector's would be
+            boxes, box_targets = instance_pose_targets(batch.ground_truth, self.context.device, TRAINING_JITTER)
+            losses = self.loss_fn(self.model(images, boxes), batch.targets, box_targets)
         names = [name for name in losses if name != "num_pos"]
         values = average_across_ranks(torch.stack([losses[n].detach().float() for n in names]), self.context)
         terms = dict(zip(names, values.tolist()))

@@ -5,6 +5,9 @@ Metrics (``val/`` prefix):
 - ``class_accuracy``, ``view_accuracy``, ``inplane_accuracy``: argmax correctness on the positive default
   boxes (the boxes matched to an instance, as in training; class over background + C, view and in-plane
   whatever the class), and ``mean_accuracy``, their mean;
+- with a box pose head (``ssd6d.model.box_pose``): ``box_view_accuracy``, ``box_inplane_accuracy``, its argmax
+  correctness on every instance at its exact box, and ``mean_accuracy`` averages class and these two instead
+  (they are the views the pool is made of);
 - ``precision``, ``recall``, ``f1``: decoded detections (score > ``score_threshold``, per-class NMS)
   greedily matched to the ground-truth boxes at IoU > 0.5 with the right class (``ssd6d.eval.detection``);
   ``recall_visib_<lo>-<hi>``: the recall of the instances whose visible fraction is in [lo, hi) (the stage
@@ -27,7 +30,7 @@ from torchvision.utils import draw_bounding_boxes
 from ssd6d.eval.detection import match_detections_to_gt
 from ssd6d.eval.stages import VISIBILITY_BINS
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
-from ssd6d.training.batches import TrainingBatch
+from ssd6d.training.batches import TrainingBatch, instance_pose_targets
 
 # (metric name, lo, hi) of each visible-fraction bin of the stage report: recall_visib_0-0.5, ...
 VISIBILITY_KEYS = tuple((f"recall_visib_{lo:g}-{min(hi, 1):g}", lo, hi) for _, lo, hi in VISIBILITY_BINS)
@@ -90,16 +93,24 @@ def validate(
     """Metrics of the module docstring for ``model`` (an SSD6D, not DDP-wrapped) on ``batches``; the
     model is put in eval mode and back in its previous mode."""
     was_training = model.training
+    box_pose = getattr(model, "box_pose", None)
     model.eval()
     thresholds = class_thresholds(score_threshold, len(obj_ids))
     priors = priors.to(device)
     sums: dict[str, float] = defaultdict(float)
-    num_batches = num_positive = num_detections = num_gt = true_positives = num_images = 0
+    num_batches = num_positive = num_detections = num_gt = true_positives = num_images = num_instances = 0
     pictures = []
     for batch in batches:
         batch = batch.to(device)
-        outputs = model(batch.images)
-        for key, value in loss_fn(outputs, batch.targets).items():
+        if box_pose is None:
+            outputs, box_targets = model(batch.images), None
+        else:
+            boxes, box_targets = instance_pose_targets(batch.ground_truth, device)
+            outputs = model(batch.images, boxes)
+            for name, labels in zip(("box_view", "box_inplane"), box_targets):
+                sums[f"val/{name}_accuracy"] += float((outputs[f"{name}_logits"].argmax(-1) == labels).sum())
+            num_instances += len(box_targets[0])
+        for key, value in loss_fn(outputs, batch.targets, box_targets).items():
             if key != "num_pos":
                 sums[f"val/{key if key.startswith('loss') else 'loss_' + key}"] += float(value)
         for key, hits in positive_box_hits(outputs, batch).items():
@@ -128,7 +139,12 @@ def validate(
     metrics = {key: value / num_batches for key, value in sums.items() if key.startswith("val/loss")}
     for key in ("class_accuracy", "view_accuracy", "inplane_accuracy"):
         metrics[f"val/{key}"] = sums[f"val/{key}"] / max(num_positive, 1)
-    metrics["val/mean_accuracy"] = sum(metrics[f"val/{k}_accuracy"] for k in ("class", "view", "inplane")) / 3
+    pose_keys = ("view", "inplane")
+    if box_pose is not None:
+        pose_keys = ("box_view", "box_inplane")
+        for key in pose_keys:
+            metrics[f"val/{key}_accuracy"] = sums[f"val/{key}_accuracy"] / max(num_instances, 1)
+    metrics["val/mean_accuracy"] = sum(metrics[f"val/{k}_accuracy"] for k in ("class", *pose_keys)) / 3
     metrics["val/precision"] = true_positives / max(num_detections, 1)
     metrics["val/recall"] = true_positives / max(num_gt, 1)
     metrics["val/f1"] = 2 * true_positives / max(num_detections + num_gt, 1)

@@ -1,5 +1,6 @@
 """The small network memorises a handful of synthetic LM-O scenes: the whole training path can learn."""
 
+import pytest
 import torch
 from torch import nn
 
@@ -18,7 +19,8 @@ S, STEPS = 96, 80
 VIEWS = ViewConfig(level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0)
 
 
-def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path):
+@pytest.mark.parametrize("box_pose", [None, "crop"])
+def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path, box_pose):
     models = load_models(lmo_dir, obj_ids=[1, 5])  # ape and can, neither symmetric
     config = SceneConfig(width=128, height=96, max_objects=2, distance_range=(0.3, 0.45), min_visib_pixels=20,
                          views=VIEWS)
@@ -30,7 +32,8 @@ def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path):
 
     torch.manual_seed(0)
     architecture = dict(backbone="mobilenetv3_small_100", num_classes=labeler.num_classes,
-                        num_views=labeler.num_views, num_inplanes=labeler.num_inplanes, image_size=S)
+                        num_views=labeler.num_views, num_inplanes=labeler.num_inplanes, image_size=S,
+                        box_pose=box_pose)
     model = build_ssd6d(**architecture)
     collate = CollateWithTargets(model.priors(S))
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
@@ -48,5 +51,6 @@ def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path):
                        torch.device("cpu")).metrics
     print({k: round(v, 3) for k, v in metrics.items()})
     assert metrics["val/class_accuracy"] >= 0.9
-    assert metrics["val/view_accuracy"] >= 0.9
-    assert metrics["val/inplane_accuracy"] >= 0.9
+    views = "val/view_accuracy" if box_pose is None else "val/box_view_accuracy"  # the views the pool is made of
+    assert metrics[views] >= 0.9
+    assert metrics[views.replace("view", "inplane")] >= 0.9

@@ -1,0 +1,105 @@
+"""A view decision that sees the object: view and in-plane logits of given boxes (issue 27).
+
+SSD-6D's own heads classify views with one 3x3 convolution at the default box's cell of a stride 16-32 map,
+where a small object covers one to three cells. ``BoxPoseHead`` classifies each box from 6 x 6 RoIAlign
+samples (``torchvision.ops.roi_align``) of the backbone's three finest maps (stride 8, 16, 32), concatenated,
+through two 3x3 convolutions and two linear layers. Where the features come from (``source``):
+
+- ``"crop"``: the box, squared and enlarged by ``CROP_MARGIN``, is cut out of the network input and resized to
+  ``crop_size`` pixels; the backbone runs again on these crops, so every object fills its input;
+- ``"roi"``: the backbone's maps of the whole image (the SSD heads' pass); no second pass.
+
+Boxes are xyxy pixels of the network input, one (n_i, 4) tensor per image or a flat (N, 4) tensor with its
+(N,) image indices. The labels are the SSD heads' (ray-relative view and in-plane, ``ssd6d.data.dataset``):
+cutting a crop out of the image does not change how the object looks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import Tensor, nn
+from torchvision.ops import roi_align
+
+SOURCES = ("crop", "roi")
+NUM_MAPS = 3        # the backbone's maps used: its three finest (stride 8, 16, 32 for the timm backbones)
+ROI_SIZE = 6        # RoIAlign samples per side
+CROP_MARGIN = 1.15  # a crop's side over the box's longer side: the whole outline, with some context
+TRAINING_JITTER = 0.1  # training boxes' corners move by up to this share of the box: a detector's boxes
+
+
+def square_boxes(boxes: Tensor, margin: float = CROP_MARGIN) -> Tensor:
+    """(N, 4) xyxy -> squares about the same centres with sides ``margin`` x the longer side."""
+    centre = (boxes[:, :2] + boxes[:, 2:]) / 2
+    half = (boxes[:, 2:] - boxes[:, :2]).amax(dim=1, keepdim=True) * (margin / 2)
+    return torch.cat([centre - half, centre + half], dim=1)
+
+
+def rois(image_idx: Tensor, boxes: Tensor) -> Tensor:
+    """(N, 5) RoIAlign boxes: image index, then xyxy."""
+    return torch.cat([image_idx.to(boxes)[:, None], boxes], dim=1)
+
+
+def flat_boxes(boxes: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
+    """Per-image boxes [(n_i, 4)] -> (image_idx (N,), boxes (N, 4)), images in order."""
+    image_idx = torch.cat([torch.full((len(b),), i, dtype=torch.long, device=b.device) for i, b in enumerate(boxes)])
+    return image_idx, torch.cat(list(boxes)).float()
+
+
+class BoxPoseHead(nn.Module):
+    """View and in-plane logits of boxes: ``forward(images, maps, image_idx, boxes, backbone)``.
+
+    Args:
+        in_channels: channels of the backbone's ``NUM_MAPS`` finest maps.
+        num_views, num_inplanes: the label counts.
+        source: ``"crop"`` or ``"roi"`` (module docstring).
+        crop_size: the crops' side in pixels (``source="crop"``).
+        width: the convolutions' channels.
+    """
+
+    def __init__(self, in_channels: Sequence[int], num_views: int, num_inplanes: int, source: str = "crop",
+                 crop_size: int = 96, width: int = 128):
+        super().__init__()
+        if source not in SOURCES:
+            raise ValueError(f"box_pose source must be one of {SOURCES}, got {source!r}")
+        if len(in_channels) < NUM_MAPS:
+            raise ValueError(f"the box pose head needs {NUM_MAPS} backbone maps, got {len(in_channels)}")
+        self.source, self.crop_size = source, int(crop_size)
+        self.features = nn.Sequential(
+            nn.Conv2d(sum(in_channels[:NUM_MAPS]), width, 3, padding=1, bias=False), nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(width, width, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
+            nn.Flatten(),
+            nn.Linear(width * ((ROI_SIZE + 1) // 2) ** 2, 256), nn.ReLU(inplace=True),
+        )
+        self.view, self.inplane = nn.Linear(256, num_views), nn.Linear(256, num_inplanes)
+
+    def forward(self, images: Tensor, maps: Sequence[Tensor] | None, image_idx: Tensor, boxes: Tensor,
+                backbone: Callable[[Tensor], Sequence[Tensor]]) -> tuple[Tensor, Tensor]:
+        """images: (B, 3, S, S) the network input; maps: its backbone maps (needed for ``"roi"``);
+        image_idx (N,), boxes (N, 4) xyxy input pixels; backbone: images -> maps (for ``"crop"``).
+        Returns view_logits (N, V), inplane_logits (N, R)."""
+        if len(boxes) == 0:
+            empty = images.new_zeros(0, 0)
+            return empty.new_zeros(0, self.view.out_features), empty.new_zeros(0, self.inplane.out_features)
+        size = images.shape[-1]
+        if self.source == "crop":
+            crops = roi_align(images, rois(image_idx, square_boxes(boxes)), self.crop_size, aligned=True)
+            maps, size = backbone(crops), self.crop_size
+            whole = boxes.new_tensor([0.0, 0.0, size, size]).expand(len(crops), 4)
+            regions = rois(torch.arange(len(crops), device=boxes.device), whole)
+        else:
+            regions = rois(image_idx, boxes)
+        samples = [roi_align(m, regions, ROI_SIZE, spatial_scale=m.shape[-1] / size, sampling_ratio=2, aligned=True)
+                   for m in list(maps)[:NUM_MAPS]]
+        h = self.features(torch.cat(samples, dim=1))
+        return self.view(h), self.inplane(h)
+
+
+def jitter_boxes(boxes: Tensor, generator: torch.Generator | None = None, amount: float = 0.1) -> Tensor:
+    """(N, 4) boxes with each corner moved by up to ``amount`` of the box's width or height, uniformly: the
+    boxes a detector gives (IoU with the truth mostly above 0.7), so training sees them."""
+    size = (boxes[:, 2:] - boxes[:, :2]).repeat(1, 2)
+    noise = torch.rand(boxes.shape, generator=generator).to(boxes) * 2 - 1
+    return boxes + noise * amount * size

@@ -1,0 +1,150 @@
+"""The box pose head: crops and RoIs of the right boxes, per-box logits in image order, its loss terms, and a
+detector whose pool takes its views from it."""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+import trimesh
+
+from ssd6d.data.bop import object_model_from_mesh
+from ssd6d.data.targets import assign_targets_batch
+from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.infer import DecoderConfig, Detector
+from ssd6d.loss import SSD6DLoss
+from ssd6d.model.backbone import build_backbone
+from ssd6d.model.box_pose import jitter_boxes, square_boxes
+from ssd6d.model.checkpoint import build_ssd6d
+from ssd6d.model.ssd6d import SSD6D
+
+S = 96
+
+
+def small_model(source: str, **kwargs) -> SSD6D:
+    torch.manual_seed(0)
+    return SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose=source,
+                 box_pose_crop=64, **kwargs).eval()
+
+
+def test_square_boxes_keep_the_centre_and_take_the_longer_side():
+    squares = square_boxes(torch.tensor([[10.0, 20.0, 50.0, 30.0]]), margin=1.5)
+    assert torch.allclose(squares, torch.tensor([[0.0, -5.0, 60.0, 55.0]]))  # centre (30, 25), side 1.5 x 40
+
+
+def test_jittered_corners_stay_within_their_share_of_the_box():
+    boxes = torch.tensor([[10.0, 20.0, 50.0, 30.0]]).repeat(500, 1)
+    moved = jitter_boxes(boxes, torch.Generator().manual_seed(0), amount=0.1)
+    limit = torch.tensor([4.0, 1.0, 4.0, 1.0])
+    assert ((moved - boxes).abs() <= limit + 1e-6).all() and ((moved - boxes).abs() > 0.9 * limit).any()
+
+
+@pytest.mark.parametrize("source", ["crop", "roi"])
+def test_boxes_get_their_own_logits_in_image_order(source):
+    model = small_model(source)
+    images = torch.stack([torch.zeros(3, S, S), torch.rand(3, S, S)])
+    boxes = [torch.tensor([[5.0, 5.0, 40.0, 50.0], [50.0, 40.0, 90.0, 80.0]]), torch.tensor([[10.0, 30.0, 60.0, 70.0]])]
+    with torch.no_grad():
+        outputs = model(images, boxes)
+        assert outputs["box_view_logits"].shape == (3, 25) and outputs["box_inplane_logits"].shape == (3, 5)
+        alone, _ = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1])
+        other = model.box_pose_logits(images, outputs, torch.tensor([0]), boxes[1])[0]
+        empty = model.box_pose_logits(images, outputs, torch.zeros(0, dtype=torch.long), torch.zeros(0, 4))
+    assert torch.allclose(alone, outputs["box_view_logits"][2:], atol=1e-5)
+    assert (other - alone).abs().max() > 1e-4  # the same box on the other image sees other pixels
+    assert empty[0].shape == (0, 25) and empty[1].shape == (0, 5)
+
+
+def test_a_crop_sees_the_object_wherever_it_lies():
+    """Crops are cut from the image: the same object moved by whole pixels gives the same logits."""
+    model = small_model("crop")
+    patch = torch.rand(3, 30, 24)
+    images = torch.zeros(2, 3, S, S)
+    images[0, :, 10:40, 12:36] = patch
+    images[1, :, 50:80, 60:84] = patch
+    boxes = torch.tensor([[12.0, 10.0, 36.0, 40.0], [60.0, 50.0, 84.0, 80.0]])
+    with torch.no_grad():
+        views, _ = model.box_pose_logits(images, model(images), torch.tensor([0, 1]), boxes)
+    assert torch.allclose(views[0], views[1], atol=1e-4)
+
+
+def test_the_finest_maps_alone_skip_the_extra_layers():
+    backbone = build_backbone("mobilenetv3_small_100", default_image_size=S).eval()
+    calls = []
+    backbone.extras[0].register_forward_hook(lambda *_: calls.append(1))
+    x = torch.rand(1, 3, S, S)
+    with torch.no_grad():
+        three, six = backbone(x, 3), backbone(x)
+    assert len(calls) == 1 and len(three) == 3 and len(six) == 6
+    assert all(torch.equal(a, b) for a, b in zip(three, six))
+
+
+def test_loss_adds_the_box_terms_with_the_view_weights():
+    model = small_model("crop").train()
+    images = torch.rand(2, 3, S, S)
+    gt = [dict(boxes=torch.tensor([[10.0, 10.0, 60.0, 60.0]]), labels=torch.tensor([1]), views=torch.tensor([3]),
+               inplanes=torch.tensor([2])),
+          dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
+               inplanes=torch.tensor([0]))]
+    targets = assign_targets_batch(model.priors(S), gt)
+    outputs = model(images, [g["boxes"] for g in gt])
+    box_targets = (torch.tensor([3, 7]), torch.tensor([2, 0]))
+    loss_fn = SSD6DLoss(beta=2.0, gamma=3.0)
+    outputs = {k: v.detach() if torch.is_tensor(v) else v for k, v in outputs.items()}
+    with_box = loss_fn(outputs, targets, box_targets)
+    without = loss_fn({k: v for k, v in outputs.items() if k not in ("box_view_logits", "box_inplane_logits")}, targets)
+    view = F.cross_entropy(outputs["box_view_logits"], box_targets[0])
+    inplane = F.cross_entropy(outputs["box_inplane_logits"], box_targets[1])
+    assert math.isclose(float(with_box["loss_box_view"]), float(view), rel_tol=1e-6)
+    assert math.isclose(float(with_box["total"]), float(without["total"] + 2.0 * view + 3.0 * inplane), rel_tol=1e-5)
+    with pytest.raises(ValueError, match="box_targets"):
+        loss_fn(outputs, targets)
+
+
+def test_detector_pool_takes_its_views_from_the_box_head(tmp_path):
+    views, inplanes = view_sphere(1), inplane_angles(-30, 30, 15)
+    mesh = object_model_from_mesh(3, trimesh.creation.box(extents=(0.1, 0.06, 0.04)))
+    other = object_model_from_mesh(7, trimesh.creation.box(extents=(0.08, 0.05, 0.03)))
+    model = small_model("roi")
+    chosen_view, chosen_inplane = 11, 4
+
+    def one_hot_pose(images, outputs, image_idx, boxes):  # a box head sure of one (view, in-plane)
+        v = F.one_hot(torch.full((len(boxes),), chosen_view), 25).float() * 50
+        r = F.one_hot(torch.full((len(boxes),), chosen_inplane), 5).float() * 50
+        return v, r
+
+    model.box_pose_logits = one_hot_pose
+    K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    detector = Detector(model, [3, 7], {3: mesh, 7: other}, views, inplanes,
+                        DecoderConfig(score_threshold=0.0, top_k=4, top_views=3, top_inplanes=1, off_axis=False,
+                                      cache_dir=str(tmp_path)), K_default=K, image_size=S)
+    dets = detector.detect(torch.rand(1, 3, 480, 640))[0]
+    table = detector.decoder.rotations  # (V, R, 3, 3)
+    best = dets.pool_scores.argmax(dim=1)
+    top_R = dets.pool_R[torch.arange(len(dets)), best]
+    assert len(dets) == 4 and torch.allclose(top_R, table[chosen_view, chosen_inplane].expand_as(top_R), atol=1e-5)
+
+
+def test_build_ssd6d_stores_the_head_and_rejects_an_unknown_source():
+    model = build_ssd6d("mobilenetv3_small_100", 2, 25, 5, S, box_pose="crop", box_pose_crop=64)
+    assert model.box_pose is not None and model.box_pose.crop_size == 64
+    assert build_ssd6d("mobilenetv3_small_100", 2, 25, 5, S).box_pose is None
+    with pytest.raises(ValueError, match="crop"):
+        build_ssd6d("mobilenetv3_small_100", 2, 25, 5, S, box_pose="zoom")
+
+
+def test_the_head_round_trips_through_a_checkpoint(tmp_path):
+    from ssd6d.model.checkpoint import load_checkpoint, save_checkpoint
+
+    config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
+              "image_size": S, "box_pose": "crop", "box_pose_crop": 64}
+    meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
+            "inplane_step_deg": 15.0, "image_size": S, "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S,
+            "height": S, "dataset_root": "/toy"}
+    torch.manual_seed(0)
+    model = build_ssd6d(**config).eval()
+    loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "box.pt", model, config, meta))
+    images, boxes = torch.rand(1, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]])]
+    with torch.no_grad():
+        assert torch.allclose(loaded(images, boxes)["box_view_logits"], model(images, boxes)["box_view_logits"])
+    assert loaded.box_pose.source == "crop" and loaded.box_pose.crop_size == 64
