@@ -12,8 +12,8 @@ alone on each instance's ground-truth box, jittered as a detector's box would be
   side) and resized to ``crop_size``; the backbone sees the object filling its input;
 - ``mode=roi``: the backbone sees the whole image, as the SSD heads do; RoIAlign takes the box's cells.
 
-Validation: the instances of the run's held-out full-render validation scenes (``val_images``), their exact
-boxes. Prints and writes (``out=``, default ``runs/probe/<mode>``) view and in-plane accuracy against minutes.
+``steps=N`` stops after N steps (sooner when ``minutes`` run out). ``min_visib=0.5`` trains on the instances at least half visible only. Validation: the instances of the run's
+held-out full-render validation scenes (``val_images``) at their exact boxes, all and those at least half visible. Prints and writes (``out=``, default ``runs/probe/<mode>``) view and in-plane accuracy against minutes.
 
     python experiments/view_probe.py mode=ssd checkpoint=runs/demo/<time>/checkpoints/last.pt +exp=demo
 
@@ -57,25 +57,34 @@ def box_logits(model, images: torch.Tensor, boxes: list[torch.Tensor]):
     return model.box_pose_logits(images, maps, image_idx, flat)
 
 
-def instances(ground_truth: list[dict]) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
-    return ([g["boxes"].float() for g in ground_truth], torch.cat([g["views"] for g in ground_truth]),
-            torch.cat([g["inplanes"] for g in ground_truth]))
+def instances(ground_truth: list[dict], min_visib: float = 0.0) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+    """Boxes (per image), views and in-plane bins of the instances at least ``min_visib`` visible."""
+    keep = [g["visib_fract"] >= min_visib for g in ground_truth]
+    return ([g["boxes"].float()[k] for g, k in zip(ground_truth, keep)],
+            torch.cat([g["views"][k] for g, k in zip(ground_truth, keep)]),
+            torch.cat([g["inplanes"][k] for g, k in zip(ground_truth, keep)]))
 
 
 @torch.no_grad()
 def evaluate(model, batches: list) -> dict:
+    """View and in-plane accuracy on all instances, and on those at least half visible (``*_visible``)."""
     model.box_pose.eval()
-    hits_v = hits_r = count = 0
+    hits = dict.fromkeys(("view", "inplane", "view_visible", "inplane_visible", "count", "count_visible"), 0)
     for images, ground_truth in batches:
         boxes, views, inplanes = instances(ground_truth)
         if not len(views):
             continue
+        visible = torch.cat([g["visib_fract"] for g in ground_truth]) >= 0.5
         view_logits, inplane_logits = box_logits(model, images, boxes)
-        hits_v += int((view_logits.argmax(1) == views).sum())
-        hits_r += int((inplane_logits.argmax(1) == inplanes).sum())
-        count += len(views)
+        for suffix, rows in (("", slice(None)), ("_visible", visible)):
+            hits["view" + suffix] += int((view_logits.argmax(1) == views)[rows].sum())
+            hits["inplane" + suffix] += int((inplane_logits.argmax(1) == inplanes)[rows].sum())
+            hits["count" + suffix] += int(views[rows].numel())
     model.box_pose.train()
-    return {"view_accuracy": hits_v / count, "inplane_accuracy": hits_r / count, "instances": count}
+    return {"view_accuracy": hits["view"] / hits["count"], "inplane_accuracy": hits["inplane"] / hits["count"],
+            "view_accuracy_visible": hits["view_visible"] / max(hits["count_visible"], 1),
+            "inplane_accuracy_visible": hits["inplane_visible"] / max(hits["count_visible"], 1),
+            "instances": hits["count"], "instances_visible": hits["count_visible"]}
 
 
 @torch.no_grad()
@@ -100,7 +109,7 @@ def evaluate_ssd_heads(model, batches: list) -> dict:
 
 def main(argv: list[str]) -> None:
     options = dict(mode="crop", minutes=10.0, crop_size=96, batch_size=16, lr=1e-3, eval_every_minutes=2.0,
-                   out=None, checkpoint=None)
+                   out=None, checkpoint=None, min_visib=0.0, steps=0)
     overrides = []
     for arg in argv:
         key = arg.split("=", 1)[0]
@@ -137,19 +146,20 @@ def main(argv: list[str]) -> None:
         pending = pool.submit(batch, 0)
         while True:
             minutes = (time.time() - start) / 60
-            if minutes >= next_eval or minutes >= options["minutes"]:
+            done = minutes >= options["minutes"] or 0 < options["steps"] <= step
+            if minutes >= next_eval or done:
                 row = dict(evaluate(model, val_batches), minutes=round(minutes, 2), step=step,
                            train_view_accuracy=train_hits / max(train_count, 1))
                 history.append(row)
                 print(json.dumps(row), flush=True)
                 train_hits = train_count = 0
                 next_eval += options["eval_every_minutes"]
-                if minutes >= options["minutes"]:
+                if done:
                     break
             images, ground_truth = pending.result()
             step += 1
             pending = pool.submit(batch, step)
-            boxes, views, inplanes = instances(ground_truth)
+            boxes, views, inplanes = instances(ground_truth, options["min_visib"])
             if not len(views):
                 continue
             boxes = [jitter_boxes(b, jitter, TRAINING_JITTER) for b in boxes]

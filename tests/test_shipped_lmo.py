@@ -39,10 +39,13 @@ def test_shipped_checkpoint_is_self_contained_and_small():
 
 
 def test_the_recipe_tests_with_the_settings_the_checkpoint_ships_with():
-    """+exp=lmo_cpu's infer and refine groups are what lmo.pt stores: a retrained checkpoint ships the same."""
+    """+exp=lmo_cpu's infer and refine groups (and its view decision) are what lmo.pt stores: a retrained
+    checkpoint ships the same."""
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("train", overrides=["+exp=lmo_cpu", "data.root=/nowhere"])
-    stored = read_checkpoint(resolve_checkpoint("lmo"))["extra"]["inference"]
+    payload = read_checkpoint(resolve_checkpoint("lmo"))
+    stored = payload["extra"]["inference"]
+    assert payload["model_config"].get("box_pose") == cfg.model.box_pose  # where the pool's views come from
     assert DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True)) == DecoderConfig.of(stored["decoder"])
     assert RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True)) == RefineConfig.of(stored["refine"])
 
