@@ -49,18 +49,21 @@ def build_probe(cfg, labeler, mode: str, crop_size: int):
     return model
 
 
-def box_logits(model, images: torch.Tensor, boxes: list[torch.Tensor]):
-    """The box head's (view, in-plane) logits of per-image boxes; the backbone runs without gradients."""
+def box_logits(model, images: torch.Tensor, boxes: list[torch.Tensor], classes: torch.Tensor):
+    """The box head's (view, in-plane) logits of per-image boxes of 0-based ``classes``; the backbone runs
+    without gradients."""
     image_idx, flat = flat_boxes(boxes)
     with torch.no_grad():
         maps = {"pose_maps": model.backbone_maps(images, NUM_MAPS)} if model.box_pose.source == "roi" else {}
-    return model.box_pose_logits(images, maps, image_idx, flat)
+    return model.box_pose_logits(images, maps, image_idx, flat, classes)
 
 
-def instances(ground_truth: list[dict], min_visib: float = 0.0) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
-    """Boxes (per image), views and in-plane bins of the instances at least ``min_visib`` visible."""
+def instances(ground_truth: list[dict], min_visib: float = 0.0) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Boxes (per image), 0-based classes, views and in-plane bins of the instances at least ``min_visib``
+    visible."""
     keep = [g["visib_fract"] >= min_visib for g in ground_truth]
     return ([g["boxes"].float()[k] for g, k in zip(ground_truth, keep)],
+            torch.cat([g["labels"][k] - 1 for g, k in zip(ground_truth, keep)]),
             torch.cat([g["views"][k] for g, k in zip(ground_truth, keep)]),
             torch.cat([g["inplanes"][k] for g, k in zip(ground_truth, keep)]))
 
@@ -71,11 +74,11 @@ def evaluate(model, batches: list) -> dict:
     model.box_pose.eval()
     hits = dict.fromkeys(("view", "inplane", "view_visible", "inplane_visible", "count", "count_visible"), 0)
     for images, ground_truth in batches:
-        boxes, views, inplanes = instances(ground_truth)
+        boxes, classes, views, inplanes = instances(ground_truth)
         if not len(views):
             continue
         visible = torch.cat([g["visib_fract"] for g in ground_truth]) >= 0.5
-        view_logits, inplane_logits = box_logits(model, images, boxes)
+        view_logits, inplane_logits = box_logits(model, images, boxes, classes)
         for suffix, rows in (("", slice(None)), ("_visible", visible)):
             hits["view" + suffix] += int((view_logits.argmax(1) == views)[rows].sum())
             hits["inplane" + suffix] += int((inplane_logits.argmax(1) == inplanes)[rows].sum())
@@ -159,11 +162,11 @@ def main(argv: list[str]) -> None:
             images, ground_truth = pending.result()
             step += 1
             pending = pool.submit(batch, step)
-            boxes, views, inplanes = instances(ground_truth, options["min_visib"])
+            boxes, classes, views, inplanes = instances(ground_truth, options["min_visib"])
             if not len(views):
                 continue
             boxes = [jitter_boxes(b, jitter, TRAINING_JITTER) for b in boxes]
-            view_logits, inplane_logits = box_logits(model, images, boxes)
+            view_logits, inplane_logits = box_logits(model, images, boxes, classes)
             loss = cfg.loss.beta * F.cross_entropy(view_logits, views) + cfg.loss.gamma * F.cross_entropy(
                 inplane_logits, inplanes)
             optimizer.zero_grad()

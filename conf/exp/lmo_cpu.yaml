@@ -43,8 +43,8 @@ model:
   image_size: 256
   trainable_stages: 0
   head_channels: 128
-  box_pose: crop          # views and in-plane angles from each box, cut out at 96 px (ssd6d.model.box_pose;
-                          # docs/view_accuracy.md: 0.42 view accuracy where the SSD heads give 0.17)
+  box_pose: null          # views from the SSD heads: with the box pose head (crop, 2600 steps) the real frames read
+                          # AR_MSSD 0.102 / AR_MSPD 0.254 against this recipe's 0.132 / 0.297 (docs/lmo_cpu.md)
   scales: null            # SSD's 0.1..0.9: LM-O objects are 30-140 px of a 256 px tile
 
 torch_threads: 1
@@ -54,7 +54,7 @@ optim:
     lr: 1.0e-3
 
 train:
-  steps: 2600          # 4000 on 2026-12-19 (without the box pose head); with it a step costs about 1.5x
+  steps: 4000          # 2600 until 2026-12-19 (validation view accuracy still rising at its end)
   batch_size: 8
   num_workers: 1
   log_every: 20

@@ -270,7 +270,7 @@ class Detector:
         pose_logits = None
         if getattr(self.model, "box_pose", None) is not None:
             def pose_logits(kept: BoxDetections) -> tuple[Tensor, Tensor]:
-                return self.model.box_pose_logits(network_input, outputs, kept.image_idx, kept.boxes)
+                return self.model.box_pose_logits(network_input, outputs, kept.image_idx, kept.boxes, kept.labels)
         return self.decoder.decode(outputs, K, image_size, pose_logits)
 
     def network_input(self, images: Tensor) -> Tensor:

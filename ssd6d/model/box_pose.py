@@ -3,7 +3,11 @@
 SSD-6D's own heads classify views with one 3x3 convolution at the default box's cell of a stride 16-32 map,
 where a small object covers one to three cells. ``BoxPoseHead`` classifies each box from 6 x 6 RoIAlign
 samples (``torchvision.ops.roi_align``) of the backbone's three finest maps (stride 8, 16, 32), concatenated,
-through two 3x3 convolutions and two linear layers. Where the features come from (``source``):
+through two 3x3 convolutions and two linear layers. With ``per_class`` the last layer predicts the views and
+in-plane angles of each class and keeps those of the box's class (the view *of that object*; otherwise one set
+of outputs shared by all objects must tell every object's views apart at once: on 8 LM-O objects the per-class
+outputs learn twice as fast, on the demo's 3 the shared ones are as accurate and score higher, docs/lmo_cpu.md
+and docs/view_accuracy.md). Where the features come from (``source``):
 
 - ``"crop"``: the box, squared and enlarged by ``CROP_MARGIN``, is cut out of the network input and resized to
   ``crop_size`` pixels; the backbone runs again on these crops, so every object fills its input;
@@ -52,14 +56,15 @@ class BoxPoseHead(nn.Module):
 
     Args:
         in_channels: channels of the backbone's ``NUM_MAPS`` finest maps.
-        num_views, num_inplanes: the label counts.
+        num_classes, num_views, num_inplanes: the label counts (foreground classes).
         source: ``"crop"`` or ``"roi"`` (module docstring).
         crop_size: the crops' side in pixels (``source="crop"``).
+        per_class: views and in-plane angles per class, chosen by each box's label (else shared by all classes).
         width: the convolutions' channels.
     """
 
-    def __init__(self, in_channels: Sequence[int], num_views: int, num_inplanes: int, source: str = "crop",
-                 crop_size: int = 96, width: int = 128):
+    def __init__(self, in_channels: Sequence[int], num_classes: int, num_views: int, num_inplanes: int,
+                 source: str = "crop", crop_size: int = 96, per_class: bool = False, width: int = 128):
         super().__init__()
         if source not in SOURCES:
             raise ValueError(f"box_pose source must be one of {SOURCES}, got {source!r}")
@@ -73,16 +78,19 @@ class BoxPoseHead(nn.Module):
             nn.Flatten(),
             nn.Linear(width * ((ROI_SIZE + 1) // 2) ** 2, 256), nn.ReLU(inplace=True),
         )
-        self.view, self.inplane = nn.Linear(256, num_views), nn.Linear(256, num_inplanes)
+        self.num_views, self.num_inplanes = num_views, num_inplanes
+        self.num_sets = num_classes if per_class else 1  # sets of view / in-plane outputs
+        self.view = nn.Linear(256, self.num_sets * num_views)
+        self.inplane = nn.Linear(256, self.num_sets * num_inplanes)
 
-    def forward(self, images: Tensor, maps: Sequence[Tensor] | None, image_idx: Tensor, boxes: Tensor,
+    def forward(self, images: Tensor, maps: Sequence[Tensor] | None, image_idx: Tensor, boxes: Tensor, labels: Tensor,
                 backbone: Callable[[Tensor], Sequence[Tensor]]) -> tuple[Tensor, Tensor]:
         """images: (B, 3, S, S) the network input; maps: its backbone maps (needed for ``"roi"``);
-        image_idx (N,), boxes (N, 4) xyxy input pixels; backbone: images -> maps (for ``"crop"``).
-        Returns view_logits (N, V), inplane_logits (N, R)."""
+        image_idx (N,), boxes (N, 4) xyxy input pixels, labels (N,) their 0-based foreground classes (read
+        with ``per_class`` only);
+        backbone: images -> maps (for ``"crop"``). Returns view_logits (N, V), inplane_logits (N, R)."""
         if len(boxes) == 0:
-            empty = images.new_zeros(0, 0)
-            return empty.new_zeros(0, self.view.out_features), empty.new_zeros(0, self.inplane.out_features)
+            return images.new_zeros(0, self.num_views), images.new_zeros(0, self.num_inplanes)
         size = images.shape[-1]
         if self.source == "crop":
             crops = roi_align(images, rois(image_idx, square_boxes(boxes)), self.crop_size, aligned=True)
@@ -94,7 +102,10 @@ class BoxPoseHead(nn.Module):
         samples = [roi_align(m, regions, ROI_SIZE, spatial_scale=m.shape[-1] / size, sampling_ratio=2, aligned=True)
                    for m in list(maps)[:NUM_MAPS]]
         h = self.features(torch.cat(samples, dim=1))
-        return self.view(h), self.inplane(h)
+        rows, sets = torch.arange(len(h), device=h.device), labels if self.num_sets > 1 else torch.zeros_like(labels)
+        views = self.view(h).view(len(h), self.num_sets, self.num_views)[rows, sets]
+        inplanes = self.inplane(h).view(len(h), self.num_sets, self.num_inplanes)[rows, sets]
+        return views, inplanes
 
 
 def jitter_boxes(boxes: Tensor, generator: torch.Generator | None = None, amount: float = 0.1) -> Tensor:

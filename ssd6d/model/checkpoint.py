@@ -60,9 +60,11 @@ FORMAT, VERSION = "ssd6d-checkpoint", 2
 READABLE_VERSIONS = (1, 2)
 META_KEYS = ("obj_ids", *ViewConfig.META_KEYS, "image_size", "K", "width", "height", "dataset_root")
 ARCHITECTURE_KEYS = ("backbone", "num_classes", "num_views", "num_inplanes", "image_size", "freeze_backbone",
-                     "trainable_stages", "aspect_ratios", "scales", "head_channels", "box_pose", "box_pose_crop")
+                     "trainable_stages", "aspect_ratios", "scales", "head_channels", "box_pose", "box_pose_crop",
+                     "box_pose_per_class")
 # architecture keys added after version 1 files were first written, with the value older files mean
-ARCHITECTURE_DEFAULTS = {"trainable_stages": 0, "head_channels": 0, "box_pose": None, "box_pose_crop": 96}
+ARCHITECTURE_DEFAULTS = {"trainable_stages": 0, "head_channels": 0, "box_pose": None, "box_pose_crop": 96,
+                         "box_pose_per_class": False}
 OBJECT_KEYS = ("obj_id", "name", "vertices", "faces", "vertex_colors", "source_faces", "diameter", "bbox_min",
                "bbox_size", "symmetries_discrete", "symmetries_continuous")
 # Meshes above this many faces are decimated when stored. The 8 LM-O meshes (11.7k..45.7k faces, 4.3 MB in
@@ -95,12 +97,13 @@ def build_ssd6d(
     head_channels: int = 0,
     box_pose: str | None = None,
     box_pose_crop: int = 96,
+    box_pose_per_class: bool = False,
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
-    ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop`` as in ``SSD6D``. Raises ValueError for an
+    ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``, ``box_pose_per_class`` as in ``SSD6D``. Raises ValueError for an
     input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
@@ -110,7 +113,7 @@ def build_ssd6d(
     )
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
-                 box_pose_crop)
+                 box_pose_crop, box_pose_per_class)
 
 
 def _unwrap(model: nn.Module) -> nn.Module:

@@ -13,7 +13,8 @@ with ``A = num_default_boxes(S)`` default boxes, ``priors(S)`` (A, 4) xyxy pixel
 With a box pose head (``box_pose="crop"`` or ``"roi"``, ``ssd6d.model.box_pose``) the pool's views and in-plane
 angles come from it instead, per detected box: ``forward`` also returns ``pose_maps`` (the backbone's maps, for
 ``box_pose_logits``), and given ``boxes`` (one (n_i, 4) tensor per image, xyxy input pixels: the training
-instances) ``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R) of them, images in order.
+instances) and their ``box_labels`` (one (n_i,) tensor of 0-based foreground classes per image)
+``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R) of them, images in order.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class SSD6D(nn.Module):
     the boxes per location; ``scales`` (maps + 1 fractions of the image side) default to ``linear_scales``;
     ``head_channels``: see ``PredictionHeads`` (0 = the paper's single 3x3 convolution per map);
     ``box_pose``: None (the paper's: views from the SSD heads), ``"crop"`` or ``"roi"`` (``BoxPoseHead``, with
-    crops of ``box_pose_crop`` pixels).
+    crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``).
     """
 
     def __init__(
@@ -46,6 +47,7 @@ class SSD6D(nn.Module):
         head_channels: int = 0,
         box_pose: str | None = None,
         box_pose_crop: int = 96,
+        box_pose_per_class: bool = False,
     ):
         super().__init__()
         num_maps = len(backbone.out_channels)
@@ -72,7 +74,8 @@ class SSD6D(nn.Module):
             head_channels,
         )
         self.box_pose = (None if box_pose is None else
-                         BoxPoseHead(backbone.out_channels, num_views, num_inplanes, box_pose, box_pose_crop))
+                         BoxPoseHead(backbone.out_channels, num_classes, num_views, num_inplanes, box_pose,
+                                     box_pose_crop, box_pose_per_class))
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
         self._priors: dict[int, torch.Tensor] = {}
@@ -105,7 +108,8 @@ class SSD6D(nn.Module):
         """The backbone's maps (all, or the ``num_maps`` finest) of [0, 1] RGB images (normalised here)."""
         return self.backbone((images - self.mean) / self.std, num_maps)
 
-    def forward(self, images: torch.Tensor, boxes: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    def forward(self, images: torch.Tensor, boxes: list[torch.Tensor] | None = None,
+                box_labels: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         if images.ndim != 4 or images.shape[1] != 3 or images.shape[2] != images.shape[3]:
             raise ValueError(f"expected square RGB images (B, 3, S, S), got {tuple(images.shape)}")
         self.backbone.feature_sizes(images.shape[-1])  # a clear error for images too small for the backbone
@@ -122,14 +126,14 @@ class SSD6D(nn.Module):
             if boxes is not None:
                 image_idx, flat = flat_boxes(boxes)
                 outputs["box_view_logits"], outputs["box_inplane_logits"] = self.box_pose_logits(
-                    images, outputs, image_idx, flat)
+                    images, outputs, image_idx, flat, torch.cat(list(box_labels)).long())
         return outputs
 
-    def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor,
-                        boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor, boxes: torch.Tensor,
+                        labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """View (N, V) and in-plane (N, R) logits of boxes (N, 4) xyxy in images[image_idx] (the network input
-        that gave ``outputs``), from the box pose head."""
+        that gave ``outputs``) of 0-based classes ``labels`` (N,), from the box pose head."""
         if self.box_pose is None:
             raise ValueError("this network has no box pose head (box_pose=None): its views come from the SSD heads")
-        return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes,
+        return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes, labels,
                              lambda crops: self.backbone_maps(crops, NUM_MAPS))

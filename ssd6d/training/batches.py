@@ -31,16 +31,18 @@ class TrainingBatch(NamedTuple):
         return TrainingBatch(self.images.to(device, non_blocking=True), self.ground_truth, targets)
 
 
-def instance_pose_targets(ground_truth: list[dict], device: torch.device | str,
-                          jitter: float = 0.0) -> tuple[list[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+def instance_pose_targets(ground_truth: list[dict], device: torch.device | str, jitter: float = 0.0
+                          ) -> tuple[list[torch.Tensor], list[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
     """The instances of a batch for a box pose head (``ssd6d.model.box_pose``): their boxes, one (n_i, 4) tensor
     per image on ``device`` (corners moved by up to ``jitter`` of the box size, ``jitter_boxes``: a detector's
-    boxes), and their (views (N,), inplanes (N,)) labels, images in order."""
+    boxes), their 0-based classes, one (n_i,) tensor per image, and their (views (N,), inplanes (N,)) labels,
+    images in order."""
     boxes = [g["boxes"].float() for g in ground_truth]
     if jitter > 0:
         boxes = [jitter_boxes(b, amount=jitter) for b in boxes]
+    classes = [(g["labels"] - 1).to(device) for g in ground_truth]
     labels = tuple(torch.cat([g[key] for g in ground_truth]).to(device) for key in ("views", "inplanes"))
-    return [b.to(device) for b in boxes], labels
+    return [b.to(device) for b in boxes], classes, labels
 
 
 class CollateWithTargets:

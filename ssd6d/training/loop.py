@@ -252,8 +252,9 @@ class Trainer:
         if getattr(unwrap_model(self.model), "box_pose", None) is None:
             losses = self.loss_fn(self.model(images), batch.targets)
         else:  # the box pose head learns from the instances' boxes, moved as a detector's would be
-            boxes, box_targets = instance_pose_targets(batch.ground_truth, self.context.device, TRAINING_JITTER)
-            losses = self.loss_fn(self.model(images, boxes), batch.targets, box_targets)
+            boxes, classes, box_targets = instance_pose_targets(batch.ground_truth, self.context.device,
+                                                                TRAINING_JITTER)
+            losses = self.loss_fn(self.model(images, boxes, classes), batch.targets, box_targets)
         names = [name for name in losses if name != "num_pos"]
         values = average_across_ranks(torch.stack([losses[n].detach().float() for n in names]), self.context)
         terms = dict(zip(names, values.tolist()))

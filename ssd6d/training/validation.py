@@ -105,8 +105,8 @@ def validate(
         if box_pose is None:
             outputs, box_targets = model(batch.images), None
         else:
-            boxes, box_targets = instance_pose_targets(batch.ground_truth, device)
-            outputs = model(batch.images, boxes)
+            boxes, classes, box_targets = instance_pose_targets(batch.ground_truth, device)
+            outputs = model(batch.images, boxes, classes)
             for name, labels in zip(("box_view", "box_inplane"), box_targets):
                 sums[f"val/{name}_accuracy"] += float((outputs[f"{name}_logits"].argmax(-1) == labels).sum())
             num_instances += len(box_targets[0])

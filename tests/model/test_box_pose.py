@@ -21,10 +21,10 @@ from ssd6d.model.ssd6d import SSD6D
 S = 96
 
 
-def small_model(source: str, **kwargs) -> SSD6D:
+def small_model(source: str, per_class: bool = False) -> SSD6D:
     torch.manual_seed(0)
     return SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose=source,
-                 box_pose_crop=64, **kwargs).eval()
+                 box_pose_crop=64, box_pose_per_class=per_class).eval()
 
 
 def test_square_boxes_keep_the_centre_and_take_the_longer_side():
@@ -39,19 +39,27 @@ def test_jittered_corners_stay_within_their_share_of_the_box():
     assert ((moved - boxes).abs() <= limit + 1e-6).all() and ((moved - boxes).abs() > 0.9 * limit).any()
 
 
-@pytest.mark.parametrize("source", ["crop", "roi"])
-def test_boxes_get_their_own_logits_in_image_order(source):
-    model = small_model(source)
+@pytest.mark.parametrize(("source", "per_class"), [("crop", False), ("roi", False), ("crop", True)])
+def test_boxes_get_their_own_logits_in_image_order(source, per_class):
+    model = small_model(source, per_class)
     images = torch.stack([torch.zeros(3, S, S), torch.rand(3, S, S)])
     boxes = [torch.tensor([[5.0, 5.0, 40.0, 50.0], [50.0, 40.0, 90.0, 80.0]]), torch.tensor([[10.0, 30.0, 60.0, 70.0]])]
+    classes = [torch.tensor([0, 1]), torch.tensor([1])]
     with torch.no_grad():
-        outputs = model(images, boxes)
+        outputs = model(images, boxes, classes)
         assert outputs["box_view_logits"].shape == (3, 25) and outputs["box_inplane_logits"].shape == (3, 5)
-        alone, _ = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1])
-        other = model.box_pose_logits(images, outputs, torch.tensor([0]), boxes[1])[0]
-        empty = model.box_pose_logits(images, outputs, torch.zeros(0, dtype=torch.long), torch.zeros(0, 4))
+        alone, _ = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1], torch.tensor([1]))
+        other = model.box_pose_logits(images, outputs, torch.tensor([0]), boxes[1], torch.tensor([1]))[0]
+        as_class_0 = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1], torch.tensor([0]))[0]
+        empty = model.box_pose_logits(images, outputs, torch.zeros(0, dtype=torch.long), torch.zeros(0, 4),
+                                      torch.zeros(0, dtype=torch.long))
     assert torch.allclose(alone, outputs["box_view_logits"][2:], atol=1e-5)
     assert (other - alone).abs().max() > 1e-4  # the same box on the other image sees other pixels
+    if per_class:  # each class has views of its own, chosen by the box's label
+        assert (as_class_0 - alone).abs().max() > 1e-4
+        assert model.box_pose.view.out_features == 2 * 25
+    else:
+        assert torch.equal(as_class_0, alone) and model.box_pose.view.out_features == 25
     assert empty[0].shape == (0, 25) and empty[1].shape == (0, 5)
 
 
@@ -64,7 +72,7 @@ def test_a_crop_sees_the_object_wherever_it_lies():
     images[1, :, 50:80, 60:84] = patch
     boxes = torch.tensor([[12.0, 10.0, 36.0, 40.0], [60.0, 50.0, 84.0, 80.0]])
     with torch.no_grad():
-        views, _ = model.box_pose_logits(images, model(images), torch.tensor([0, 1]), boxes)
+        views, _ = model.box_pose_logits(images, model(images), torch.tensor([0, 1]), boxes, torch.tensor([1, 1]))
     assert torch.allclose(views[0], views[1], atol=1e-4)
 
 
@@ -87,7 +95,7 @@ def test_loss_adds_the_box_terms_with_the_view_weights():
           dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
                inplanes=torch.tensor([0]))]
     targets = assign_targets_batch(model.priors(S), gt)
-    outputs = model(images, [g["boxes"] for g in gt])
+    outputs = model(images, [g["boxes"] for g in gt], [g["labels"] - 1 for g in gt])
     box_targets = (torch.tensor([3, 7]), torch.tensor([2, 0]))
     loss_fn = SSD6DLoss(beta=2.0, gamma=3.0)
     outputs = {k: v.detach() if torch.is_tensor(v) else v for k, v in outputs.items()}
@@ -108,7 +116,7 @@ def test_detector_pool_takes_its_views_from_the_box_head(tmp_path):
     model = small_model("roi")
     chosen_view, chosen_inplane = 11, 4
 
-    def one_hot_pose(images, outputs, image_idx, boxes):  # a box head sure of one (view, in-plane)
+    def one_hot_pose(images, outputs, image_idx, boxes, labels):  # a box head sure of one (view, in-plane)
         v = F.one_hot(torch.full((len(boxes),), chosen_view), 25).float() * 50
         r = F.one_hot(torch.full((len(boxes),), chosen_inplane), 5).float() * 50
         return v, r
@@ -144,7 +152,8 @@ def test_the_head_round_trips_through_a_checkpoint(tmp_path):
     torch.manual_seed(0)
     model = build_ssd6d(**config).eval()
     loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "box.pt", model, config, meta))
-    images, boxes = torch.rand(1, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]])]
+    images, boxes, classes = torch.rand(1, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]])], [torch.tensor([1])]
     with torch.no_grad():
-        assert torch.allclose(loaded(images, boxes)["box_view_logits"], model(images, boxes)["box_view_logits"])
+        assert torch.allclose(loaded(images, boxes, classes)["box_view_logits"],
+                              model(images, boxes, classes)["box_view_logits"])
     assert loaded.box_pose.source == "crop" and loaded.box_pose.crop_size == 64

@@ -56,15 +56,18 @@ def test_epochs_reshuffle_reproducibly_so_a_resumed_run_sees_the_same_order(data
 def test_instance_pose_targets_keep_image_order_and_move_boxes_only_when_asked():
     from ssd6d.training.batches import instance_pose_targets
 
-    gt = [dict(boxes=torch.tensor([[0.0, 0.0, 10.0, 20.0], [5.0, 5.0, 45.0, 25.0]]), views=torch.tensor([4, 2]),
-               inplanes=torch.tensor([1, 0])),
-          dict(boxes=torch.zeros(0, 4), views=torch.zeros(0, dtype=torch.long), inplanes=torch.zeros(0, dtype=torch.long)),
-          dict(boxes=torch.tensor([[1.0, 2.0, 3.0, 4.0]]), views=torch.tensor([7]), inplanes=torch.tensor([3]))]
-    boxes, (views, inplanes) = instance_pose_targets(gt, "cpu")
+    none = torch.zeros(0, dtype=torch.long)
+    gt = [dict(boxes=torch.tensor([[0.0, 0.0, 10.0, 20.0], [5.0, 5.0, 45.0, 25.0]]), labels=torch.tensor([2, 1]),
+               views=torch.tensor([4, 2]), inplanes=torch.tensor([1, 0])),
+          dict(boxes=torch.zeros(0, 4), labels=none, views=none, inplanes=none),
+          dict(boxes=torch.tensor([[1.0, 2.0, 3.0, 4.0]]), labels=torch.tensor([3]), views=torch.tensor([7]),
+               inplanes=torch.tensor([3]))]
+    boxes, classes, (views, inplanes) = instance_pose_targets(gt, "cpu")
     assert [len(b) for b in boxes] == [2, 0, 1] and torch.equal(boxes[0], gt[0]["boxes"])
+    assert [c.tolist() for c in classes] == [[1, 0], [], [2]]  # 0-based foreground classes
     assert views.tolist() == [4, 2, 7] and inplanes.tolist() == [1, 0, 3]
     torch.manual_seed(0)
-    moved, _ = instance_pose_targets(gt, "cpu", jitter=0.1)
+    moved, _, _ = instance_pose_targets(gt, "cpu", jitter=0.1)
     shift = (moved[0] - gt[0]["boxes"]).abs()
     limit = torch.tensor([[1.0, 2.0, 1.0, 2.0], [4.0, 2.0, 4.0, 2.0]])  # 10 % of each box's width and height
     assert (shift > 0).any() and (shift <= limit + 1e-6).all()
