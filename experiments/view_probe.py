@@ -92,21 +92,24 @@ def evaluate(model, batches: list) -> dict:
 
 @torch.no_grad()
 def evaluate_ssd_heads(model, batches: list) -> dict:
+    """The SSD heads' view and in-plane accuracy per instance, at the default box (IoU > 0.5 with the instance's
+    box) that scores its class highest; an instance without such a box counts as wrong."""
     from torchvision.ops import box_iou
     priors = model.priors(batches[0][0].shape[-1])
     hits_v = hits_r = count = 0
     for images, ground_truth in batches:
         outputs = model(images)
         scores = outputs["cls_logits"].softmax(-1)
-        for b, g in enumerate(ground_truth):
-            for box, label, view, inplane in zip(g["boxes"], g["labels"], g["views"], g["inplanes"]):
-                candidates = (box_iou(box[None].float(), priors)[0] > 0.5).nonzero().squeeze(1)
-                count += 1
-                if not len(candidates):
-                    continue
-                a = candidates[scores[b, candidates, label].argmax()]
-                hits_v += int(outputs["view_logits"][b, a].argmax() == view)
-                hits_r += int(outputs["inplane_logits"][b, a].argmax() == inplane)
+        for b, g in enumerate(ground_truth):  # per image: all its instances at once
+            if not len(g["labels"]):
+                continue
+            overlapping = box_iou(g["boxes"].float(), priors) > 0.5  # (M, A)
+            class_scores = scores[b][:, g["labels"]].T.masked_fill(~overlapping, -1.0)  # (M, A)
+            best = class_scores.argmax(dim=1)
+            found = overlapping.any(dim=1)
+            hits_v += int(((outputs["view_logits"][b, best].argmax(-1) == g["views"]) & found).sum())
+            hits_r += int(((outputs["inplane_logits"][b, best].argmax(-1) == g["inplanes"]) & found).sum())
+            count += len(g["labels"])
     return {"view_accuracy": hits_v / count, "inplane_accuracy": hits_r / count, "instances": count}
 
 

@@ -111,8 +111,10 @@ class SSD6DLoss(nn.Module):
             if box_targets is None:
                 raise ValueError("the network has a box pose head: give box_targets (views, inplanes) of its boxes")
             views, inplanes = box_targets
-            parts["loss_box_view"] = F.cross_entropy(predictions["box_view_logits"], views) if len(views) else total * 0
-            parts["loss_box_inplane"] = (F.cross_entropy(predictions["box_inplane_logits"], inplanes) if len(views)
-                                         else total * 0)
+            if len(views):
+                parts["loss_box_view"] = F.cross_entropy(predictions["box_view_logits"], views)
+                parts["loss_box_inplane"] = F.cross_entropy(predictions["box_inplane_logits"], inplanes)
+            else:  # no instance in the batch: zero, still in the graph
+                parts["loss_box_view"] = parts["loss_box_inplane"] = total * 0
             total = total + self.beta * parts["loss_box_view"] + self.gamma * parts["loss_box_inplane"]
         return dict(total=total, **parts, num_pos=num_pos)

@@ -52,7 +52,7 @@ def flat_boxes(boxes: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
 
 
 class BoxPoseHead(nn.Module):
-    """View and in-plane logits of boxes: ``forward(images, maps, image_idx, boxes, backbone)``.
+    """View and in-plane logits of boxes: ``forward(images, maps, image_idx, boxes, labels, backbone)``.
 
     Args:
         in_channels: channels of the backbone's ``NUM_MAPS`` finest maps.
@@ -102,7 +102,8 @@ class BoxPoseHead(nn.Module):
         samples = [roi_align(m, regions, ROI_SIZE, spatial_scale=m.shape[-1] / size, sampling_ratio=2, aligned=True)
                    for m in list(maps)[:NUM_MAPS]]
         h = self.features(torch.cat(samples, dim=1))
-        rows, sets = torch.arange(len(h), device=h.device), labels if self.num_sets > 1 else torch.zeros_like(labels)
+        rows = torch.arange(len(h), device=h.device)
+        sets = labels if self.num_sets > 1 else torch.zeros_like(labels)
         views = self.view(h).view(len(h), self.num_sets, self.num_views)[rows, sets]
         inplanes = self.inplane(h).view(len(h), self.num_sets, self.num_inplanes)[rows, sets]
         return views, inplanes
