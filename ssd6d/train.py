@@ -47,6 +47,7 @@ from ssd6d.training.distributed import (
     wrap_model,
 )
 from ssd6d.training.loop import Trainer, TrainSettings
+from ssd6d.training.synthetic_data import batch_source
 
 # Ranks > 0 of a torchrun launch write nothing: no Hydra output folder of their own (their clock could
 # name a different run directory than rank 0's).
@@ -56,8 +57,9 @@ NON_MAIN_RANK_OVERRIDES = ["hydra.run.dir=.", "hydra.output_subdir=null", "hydra
 
 # data keys that say where the data is or how fast it is made, not what it is: a resumed run may change them
 # (a run may continue on another machine; the meshes are compared through the checkpoint's objects)
-RUNTIME_DATA_KEYS = ("root", "folder", "background_dir", "workers", "compose.cache_dir", "compose.workers",
-                     "compose.prefetch")
+# (online and pregenerated batches are the same scenes; composed ones differ by their compose settings)
+RUNTIME_DATA_KEYS = ("root", "folder", "batches", "background_dir", "workers", "compose.cache_dir",
+                     "compose.workers", "compose.prefetch")
 
 
 def architecture_config(model_cfg: DictConfig, num_classes: int, num_views: int, num_inplanes: int) -> dict:
@@ -70,8 +72,11 @@ def architecture_config(model_cfg: DictConfig, num_classes: int, num_views: int,
 
 
 def data_settings(data_cfg: DictConfig) -> dict:
-    """The data group as checkpoints keep it for resume checks: resolved, without ``RUNTIME_DATA_KEYS``."""
+    """The data group as checkpoints keep it for resume checks: resolved, without ``RUNTIME_DATA_KEYS``, and
+    without ``compose`` unless the batches are composed (an experiment's compose settings are unused then)."""
     settings = OmegaConf.to_container(data_cfg, resolve=True)
+    if batch_source(settings.get("batches"), settings.get("compose"), settings.get("folder")) != "composed":
+        settings.pop("compose", None)
     for dotted in RUNTIME_DATA_KEYS:
         *parents, key = dotted.split(".")
         group = settings

@@ -20,9 +20,14 @@ from ssd6d.data.bop import read_results_csv
 from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint
 from ssd6d.pipeline import build_detector
-from ssd6d.train import architecture_config, train
+from ssd6d.data.dataset import BopDetectionDataset
+from ssd6d.train import architecture_config, data_settings, train
+from ssd6d.training.batches import CollateWithTargets, LoaderBatches
 
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "exp").glob("*.yaml"))
+# small renders of the toy objects (as TINY_OVERRIDES), for tests that write scenes
+SMALL_SCENES = ["data.width=64", "data.height=48", "model.image_size=64", "data.scene.max_objects=2",
+                "data.scene.distance_range=[0.3,0.5]", "data.scene.min_visib_pixels=10"]
 
 
 
@@ -76,6 +81,30 @@ def test_every_experiment_composes_and_instantiates(exp, toy_root):
         assert cfg.model.backbone == "efficientnet_lite0" and cfg.model.image_size <= 160
         assert cfg.data.compose is not None and cfg.model.head_channels > 0
         assert labeler.num_views < 100 and cfg.train.max_minutes is not None
+
+
+def test_an_explicit_data_group_wins_over_the_experiments_composition(tmp_path, toy_root):
+    # +exp=demo sets data.compose keys; data=pregenerated names the batches' source and so decides it
+    folder = tmp_path / "synth"
+    cfg = compose_train(["+exp=demo", "data=pregenerated", f"data.folder={folder}", f"data.root={toy_root}",
+                         "data.obj_ids=[3,7]", "data.num_images=2", "data.workers=0", *SMALL_SCENES])
+    assert cfg.data.batches == "pregenerated" and cfg.data.compose.bank_view_level == 2
+    with pytest.warns(UserWarning, match="data.batches=pregenerated: the data.compose settings are not used"):
+        data = instantiate(cfg.data, _convert_="all")
+    data.prepare()  # writes the folder, renders no view bank
+    assert data.compose is None and data._bank is None
+    batches = data.train_batches(CollateWithTargets(torch.tensor([[0.0, 0.0, 32.0, 32.0]])), batch_size=2)
+    dataset = batches.loader.dataset
+    assert isinstance(batches, LoaderBatches) and isinstance(dataset, BopDetectionDataset) and len(dataset) == 2
+    assert all(folder.resolve() in Path(f.rgb_path).parents for f in dataset.frames)  # read from the folder
+    assert "compose" not in data_settings(cfg.data)  # a resume checks the settings it trained with
+
+
+def test_a_folder_without_the_pregenerated_group_is_refused(toy_root):
+    cfg = compose_train(["+exp=demo", "data.folder=/tmp/synth", f"data.root={toy_root}"])
+    with pytest.raises(Exception, match=r"data.folder=/tmp/synth is set, but the training batches are composed "
+                                        r"\(data=composed\): choose data=pregenerated"):
+        instantiate(cfg.data, _convert_="all")
 
 
 def test_linemod_needs_a_root_on_the_command_line():

@@ -6,6 +6,8 @@ defaults:
   - online
   - _self_
 
+batches: composed        # an experiment's data.compose settings apply only with this group (data=composed)
+
 compose:
   bank_view_level: null    # the bank's view sphere; null = view_level (a finer one shows views in between)
   bank_distances: null     # metres; null = one, the geometric mean of scene.distance_range (the rest is a scale)

@@ -6,6 +6,8 @@ image_size: ${model.image_size}
 num_images: 20000        # images per epoch (scene i of stream seed)
 val_images: 64           # held-out scenes of another stream
 seed: ${seed}
+batches: online          # where the training batches come from, named by the group chosen (data=online,
+                         # composed, pregenerated): an experiment's data.compose does not switch it
 folder: null             # null = online; see data=pregenerated
 workers: 0               # render processes for pre-generation
 background_dir: null     # a folder of photos (MS COCO in the paper); null = scikit-image's photographs

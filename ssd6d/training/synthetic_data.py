@@ -1,14 +1,17 @@
 """Training and validation data: a BOP dataset's CAD models rendered into synthetic scenes.
 
 ``SyntheticTrainingData`` checks the dataset root and object ids first (cheap, before any mesh is loaded),
-then builds the labeler and scene generator. Training batches come one of three ways:
+then builds the labeler and scene generator. Training batches come one of three ways, named by ``batches``
+(the data group chosen: ``data=composed``, ``online`` or ``pregenerated``; ``batch_source``):
 
-- ``compose`` given (the default, ``conf/data/composed.yaml``): composed on the training device from a
+- ``"composed"`` (the default, ``conf/data/composed.yaml``): composed on the training device from a
   per-view render bank (``ssd6d.render.view_bank``, cached on disk) over background crops
   (``ssd6d.data.compose``); no rendering in the training loop and no two batches alike;
-- ``folder=None``: whole scenes rendered on the fly in the DataLoader workers (scene ``i`` of stream
-  ``seed``);
-- ``folder``: whole scenes written once to a pre-generated BOP folder (resumable), then read back.
+- ``"online"``: whole scenes rendered on the fly in the DataLoader workers (scene ``i`` of stream ``seed``);
+- ``"pregenerated"``: whole scenes written once to the BOP folder ``folder`` (resumable), then read back.
+
+An experiment's ``data.compose`` settings do not switch the source: with ``data=pregenerated`` they are
+unused (a warning says so), so the group named on the command line decides.
 
 The validation set is always held out and made of full 3D renders: ``val_images`` scenes of another
 stream, so the composition's approximations are measured, not assumed. All labels are ray-relative
@@ -18,6 +21,7 @@ stream, so the composition's approximations are measured, not assumed. All label
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -65,6 +69,31 @@ def check_dataset_objects(root: str | Path, obj_ids: list[int] | None) -> list[i
     return sorted(set(wanted))
 
 
+BATCH_SOURCES = ("composed", "online", "pregenerated")
+
+
+def batch_source(batches: str | None, compose: dict | None, folder: str | Path | None) -> str:
+    """Where the training batches come from: ``batches`` (one of ``BATCH_SOURCES``, as the data group names it),
+    or for None the one the other arguments imply (composed with ``compose``, pregenerated with a ``folder``,
+    else online). ValueError when a setting contradicts it: it names the setting and the group to choose."""
+    if batches is None:
+        if compose is not None and folder is not None:
+            raise ValueError(f"data.compose and data.folder={folder} are both set: say which one trains with "
+                             "batches='composed' or 'pregenerated'")
+        return "composed" if compose is not None else "pregenerated" if folder is not None else "online"
+    if batches not in BATCH_SOURCES:
+        raise ValueError(f"data.batches must be one of {BATCH_SOURCES}, got {batches!r}")
+    if batches == "composed" and compose is None:
+        raise ValueError("data.batches=composed needs the data.compose settings (conf/data/composed.yaml); "
+                         "choose data=online to render whole scenes instead")
+    if batches == "pregenerated" and folder is None:
+        raise ValueError("data.batches=pregenerated needs data.folder=/path/to/the/synthetic/dataset")
+    if batches != "pregenerated" and folder is not None:
+        raise ValueError(f"data.folder={folder} is set, but the training batches are {batches} "
+                         f"(data={batches}): choose data=pregenerated to train on that folder")
+    return batches
+
+
 # ``compose`` keys that are not CompositionConfig fields: the bank's and how it is built and fed
 _BANK_AND_RUNTIME_KEYS = {"bank_view_level", "bank_distances", "crop_size", "num_lights", "max_lights",
                           "material_jitter", "cache_dir", "workers", "max_backgrounds", "prefetch"}
@@ -105,6 +134,8 @@ class SyntheticTrainingData:
             ``crop_size``, ``num_lights``, ``max_lights``, ``material_jitter``; ``cache_dir`` (None = no
             cache), ``workers`` (bank render processes), ``max_backgrounds``, ``prefetch``; every other key
             is a ``CompositionConfig`` field (randomization of the composed scenes).
+        batches: "composed", "online" or "pregenerated" (``batch_source``; None = what ``compose`` and
+            ``folder`` imply). ``compose`` is unused, with a warning, unless the batches are composed.
     """
 
     def __init__(
@@ -125,7 +156,14 @@ class SyntheticTrainingData:
         scene: dict | None = None,
         compose: dict | None = None,
         box: str = "whole",
+        batches: str | None = None,
     ):
+        self.batches = batch_source(batches, compose, folder)
+        if self.batches != "composed" and compose is not None:
+            # an experiment's composition settings (e.g. +exp=demo's) lose to the group named (data=pregenerated)
+            warnings.warn(f"data.batches={self.batches}: the data.compose settings are not used (training batches "
+                          f"are {self.batches} scenes, not composed ones)", stacklevel=2)
+            compose = None
         self.root = Path(root).resolve()
         self.obj_ids = check_dataset_objects(self.root, obj_ids)
         if num_images < 1 or val_images < 1:
