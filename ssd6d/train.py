@@ -129,10 +129,9 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         trainer = Trainer(model, instantiate(cfg.loss), optimizer, scheduler, instantiate(cfg.augment, _convert_="all"),
                           train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings,
                           objects=object_entries(data.models, data.meta["obj_ids"]),
-                          data_config=data_settings(cfg.data), inference=inference)
+                          data_config=data_settings(cfg.data), inference=inference, seed=cfg.seed)
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))
-        torch.manual_seed(cfg.seed + 7919 * context.rank + trainer.step)  # augmentation differs per rank and step
         if context.is_main:
             print(f"run directory: {run_dir.resolve()} (from step {trainer.step} to {settings.steps}, "
                   f"{context.world_size} process(es) on {context.device})")

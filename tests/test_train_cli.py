@@ -148,6 +148,21 @@ def test_resume_from_a_run_directory_continues_its_step_count(tmp_path, toy_root
     assert [e.step for e in events.Scalars("loss/total")] == [3, 4]
 
 
+def test_a_resumed_cli_run_with_photometric_augmentation_equals_an_unbroken_one(tmp_path, toy_root):
+    # composed batches (prefetched in a thread) and augmentation drawing from torch's global generator
+    overrides = [f"data.root={toy_root}", *TINY_OVERRIDES, "augment=photometric", "train.checkpoint_every=1"]
+    runs = {name: tmp_path / name for name in ("unbroken", "first", "resumed")}
+    for run in runs.values():
+        run.mkdir()
+    train(compose_train([*overrides, "train.steps=4"]), runs["unbroken"])
+    train(compose_train([*overrides, "train.steps=3"]), runs["first"])
+    torch.rand(5)  # a resuming process has drawn other numbers before
+    train(compose_train([*overrides, "train.steps=4", f"resume={runs['first']}"]), runs["resumed"])
+    expected = read_checkpoint(runs["unbroken"] / "checkpoints" / "last.pt")["state_dict"]
+    resumed = read_checkpoint(runs["resumed"] / "checkpoints" / "last.pt")["state_dict"]
+    assert [name for name, value in expected.items() if not torch.equal(resumed[name], value)] == []
+
+
 def test_multirun_sweep_gives_each_job_its_own_run(tmp_path, toy_root):
     sweep = tmp_path / "multirun"
     command = [sys.executable, "-m", "ssd6d.train", "-m", "+exp=demo", f"data.root={toy_root}", "data.obj_ids=null",

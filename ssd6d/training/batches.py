@@ -73,19 +73,44 @@ def training_loader(
         raise ValueError(f"the training set has {len(dataset)} images, fewer than one batch of {batch_size} "
                          f"on each of {world_size} ranks")
     # also for one rank: its set_epoch gives a reproducible shuffle per epoch, so a resumed run reshuffles alike
-    sampler = DistributedSampler(dataset, world_size, rank, shuffle=True, seed=seed, drop_last=True)
+    sampler = ResumableSampler(dataset, world_size, rank, shuffle=True, seed=seed, drop_last=True)
+    # its own generator seeds the workers (endless_batches reseeds it per epoch), not torch's global one, whose
+    # draws then do not depend on which step an epoch started at
     return DataLoader(dataset, batch_size, sampler=sampler, collate_fn=collate, num_workers=num_workers,
-                      drop_last=True)
+                      drop_last=True, generator=torch.Generator())
 
 
-def endless_batches(loader: DataLoader, first_epoch: int = 0) -> Iterator[TrainingBatch]:
-    """The loader's batches epoch after epoch, starting at ``first_epoch`` (reshuffled per epoch).
+class ResumableSampler(DistributedSampler):
+    """A ``DistributedSampler`` whose next epoch can start part-way: ``skip`` indices are left out of it (then
+    ``skip`` is 0 again), so a run resumed mid-epoch reads the batches an unbroken run would, without
+    loading the ones before."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.skip = 0
+
+    def __iter__(self):
+        indices, self.skip = list(super().__iter__())[self.skip:], 0
+        return iter(indices)
+
+
+def endless_batches(loader: DataLoader, first_epoch: int = 0, first_batch: int = 0) -> Iterator[TrainingBatch]:
+    """The loader's batches epoch after epoch, starting at batch ``first_batch`` of ``first_epoch`` (reshuffled
+    per epoch; ``first_batch`` > 0 needs a ``ResumableSampler``). A loader's own generator is reseeded per
+    epoch from (sampler seed, rank, epoch): its workers' seeds are the same whenever the epoch starts.
     ``close()`` the generator when done: that shuts the current epoch's workers down in order (workers
     left to the interpreter's exit are killed, possibly mid-render)."""
-    epoch = first_epoch
+    epoch, sampler = first_epoch, loader.sampler
+    if first_batch:
+        if not isinstance(sampler, ResumableSampler):
+            raise ValueError(f"starting at batch {first_batch} of an epoch needs a ResumableSampler")
+        sampler.skip = first_batch * loader.batch_size
     while True:
-        if isinstance(loader.sampler, DistributedSampler):
-            loader.sampler.set_epoch(epoch)
+        if isinstance(sampler, DistributedSampler):
+            sampler.set_epoch(epoch)
+            if loader.generator is not None:
+                state = np.random.SeedSequence([sampler.seed, sampler.rank, epoch]).generate_state(1, np.uint64)[0]
+                loader.generator.manual_seed(int(state))
         yield from loader
         epoch += 1
 
@@ -96,14 +121,15 @@ def validation_loader(dataset: Dataset, collate: CollateWithTargets, batch_size:
 
 
 class LoaderBatches:
-    """Training batches from a DataLoader (``training_loader``): ``batches(first_step)`` starts at the epoch
-    holding ``first_step``."""
+    """Training batches from a DataLoader (``training_loader``): ``batches(first_step)`` starts at batch
+    ``first_step`` of the endless sequence of epochs (mid-epoch: ``training_loader``'s ``ResumableSampler``)."""
 
     def __init__(self, loader: DataLoader):
         self.loader = loader
 
     def __call__(self, first_step: int = 0) -> Iterator[TrainingBatch]:
-        return endless_batches(self.loader, first_epoch=first_step // len(self.loader))
+        epoch, batch = divmod(first_step, len(self.loader))
+        return endless_batches(self.loader, first_epoch=epoch, first_batch=batch)
 
 
 class ComposedBatches:

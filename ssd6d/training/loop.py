@@ -1,7 +1,10 @@
 """The training loop: augment on the device, SSD-6D loss, optimiser step; logging, validation, checkpoints.
 
 ``step`` counts optimiser steps done; a checkpoint saved at step k resumes with step k + 1 (composed batches
-continue at step k + 1; a DataLoader restarts at the epoch containing step k). Resuming keeps the weights,
+continue at step k + 1, a DataLoader at batch k of its epochs). Every global generator the steps draw from
+(torch's CPU and CUDA ones: augmentation, box jitter, dropout; numpy's and python's) is seeded before each step
+from (seed, rank, step) (``seed_step_generators``), so a resumed run equals an unbroken one bit for bit with no
+generator state to keep in the checkpoint, on every rank. Resuming keeps the weights,
 the optimiser's state (Adam's moments and step counts) and the best score, and applies what is configured
 now: the optimiser's hyperparameters (lr, weight decay, ...) and the schedule, replayed from step 0 to k,
 so the lr at step k is the configured schedule's. Every changed setting is printed (``resume: optimizer lr
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import re
 import time
 import warnings
@@ -27,6 +31,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 from torch.utils.data import DataLoader
@@ -82,6 +87,15 @@ class NonFiniteWeightsError(FloatingPointError):
         self.step, self.parameter, self.resumable = step, parameter, resumable
 
 
+def seed_step_generators(seed: int, rank: int, step: int) -> None:
+    """Seed torch's (CPU and every CUDA device), numpy's and python's global generators from (seed, rank, step):
+    what training step ``step`` draws is then the same whether the run got there unbroken or resumed."""
+    state = np.random.SeedSequence([seed, rank, step]).generate_state(1, np.uint64)[0]
+    torch.manual_seed(int(state))
+    np.random.seed(int(state) & 0xFFFF_FFFF)
+    random.seed(int(state))
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """How long and how often. ``max_minutes`` (None = no limit) ends the run early, as if at ``steps``."""
@@ -110,7 +124,8 @@ class TrainSettings:
 class Trainer:
     """Trains ``model`` (an SSD6D, possibly DDP-wrapped, on ``context.device``) on the ``TrainingBatch``es of
     ``train_batches(first_step)`` (``ssd6d.training.batches``: ``ComposedBatches`` or ``LoaderBatches``); rank 0 validates on ``val_loader`` (its batches are kept in memory after the first
-    pass) and writes ``run_dir/tensorboard`` and ``run_dir/checkpoints``."""
+    pass) and writes ``run_dir/tensorboard`` and ``run_dir/checkpoints``. ``seed`` with the rank and the step
+    seeds the global generators before each step (``seed_step_generators``)."""
 
     def __init__(
         self,
@@ -130,7 +145,9 @@ class Trainer:
         objects: list[dict] | None = None,
         data_config: dict | None = None,
         inference: dict | None = None,
+        seed: int = 0,
     ):
+        self.seed = seed
         self.model, self.loss_fn, self.optimizer, self.scheduler = model, loss_fn, optimizer, scheduler
         self.augment = augment.to(context.device)
         self.train_batches, self.val_loader, self.priors = train_batches, val_loader, priors
@@ -298,6 +315,7 @@ class Trainer:
         started = time.monotonic()
         try:
             while self.step < s.steps:
+                seed_step_generators(self.seed, self.context.rank, self.step)
                 terms = self.train_step(next(batches))
                 self.step += 1
                 bar.update()

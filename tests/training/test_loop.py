@@ -7,6 +7,7 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from torch import nn
 
+from ssd6d.data.augment import PhotometricAugment
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.checkpoint import build_ssd6d, read_checkpoint
 from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader, validation_loader
@@ -37,7 +38,7 @@ class NaNAt(torch.utils.data.Dataset):
         return dict(sample, image=torch.full_like(sample["image"], float("nan"))) if i == self.index else sample
 
 
-def make_trainer(run_dir: Path, dataset=None, **settings) -> Trainer:
+def make_trainer(run_dir: Path, dataset=None, augment=None, **settings) -> Trainer:
     torch.manual_seed(0)
     model = build_ssd6d(**MODEL_CONFIG)
     collate = CollateWithTargets(model.priors(S))
@@ -46,7 +47,7 @@ def make_trainer(run_dir: Path, dataset=None, **settings) -> Trainer:
                                          checkpoint_every=2, progress=False), **settings))
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=3, gamma=0.5)
-    return Trainer(model, SSD6DLoss(), optimizer, scheduler, nn.Identity(),
+    return Trainer(model, SSD6DLoss(), optimizer, scheduler, augment or nn.Identity(),
                    LoaderBatches(training_loader(dataset, collate, settings.batch_size, seed=1)),
                    validation_loader(RandomDetectionDataset(2, S, 2, 4, 3, seed=9), collate, 2),
                    model.priors(S), CPU, run_dir, MODEL_CONFIG, META, settings)
@@ -101,6 +102,42 @@ def test_resume_after_a_kill_continues_at_the_last_checkpoint_step(tmp_path, mon
     expected = read_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")["state_dict"]
     for name, value in expected.items():
         torch.testing.assert_close(final["state_dict"][name], value, msg=name)
+
+
+def kill_after_step(monkeypatch, last_step: int) -> None:
+    """Training dies (as if killed) when it would start step ``last_step`` + 1."""
+    train_step = Trainer.train_step
+
+    def dies(self, batch):
+        if self.step == last_step:
+            raise KeyboardInterrupt("killed")
+        return train_step(self, batch)
+
+    monkeypatch.setattr(Trainer, "train_step", dies)
+
+
+@pytest.mark.parametrize("killed_at", [6, 5])  # at an epoch's end (2 batches an epoch), and in the middle of one
+def test_a_resumed_run_with_random_augmentation_equals_an_unbroken_one_bit_for_bit(tmp_path, monkeypatch, killed_at):
+    # the photometric augmentation draws from torch's global generator (conf/augment/photometric.yaml's settings)
+    settings = dict(steps=8, checkpoint_every=1, val_every=4, augment=PhotometricAugment())
+    unbroken = make_trainer(tmp_path / "unbroken", **settings)
+    unbroken.fit()
+
+    killed = make_trainer(tmp_path / "killed", **settings)
+    kill_after_step(monkeypatch, killed_at)
+    with pytest.raises(KeyboardInterrupt):
+        killed.fit()
+    monkeypatch.undo()
+    torch.rand(7)  # the process that resumes has drawn other numbers before
+
+    resumed = make_trainer(tmp_path / "resumed", **settings)
+    resumed.restore(tmp_path / "killed" / "checkpoints" / "last.pt")
+    assert resumed.step == killed_at
+    resumed.fit()
+    expected = read_checkpoint(tmp_path / "unbroken" / "checkpoints" / "last.pt")["state_dict"]
+    final = read_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["state_dict"]
+    assert expected.keys() == final.keys()
+    assert [name for name, value in expected.items() if not torch.equal(final[name], value)] == []
 
 
 def test_resume_refuses_another_architecture(tmp_path):
