@@ -2,7 +2,10 @@
 on a BOP dataset (see conf/evaluate.yaml).
 
 Prints the per-object tables and writes them, metrics.json and the plots to ``out_dir``
-(``ssd6d.eval.report``). Returns the BOP AR (mean of the computed recalls) for sweeps.
+(``ssd6d.eval.report``); the note under the BOP table names where the targets came from (the dataset's
+test_targets_bop19.json, or made from the ground truth, with a warning when the file is missing). Detection
+boxes that are not boxes of their image stop it; repeated rows are reported. Returns the BOP AR (mean of the
+computed recalls) for sweeps.
 """
 
 from __future__ import annotations

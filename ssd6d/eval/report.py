@@ -23,6 +23,12 @@ boxes, pose IoU the boxes of the rendered poses.
   entirely outside the image take no part), and the report says so. Pose IoU is then not computed ("n/a"):
   a match already means an IoU > 0.5 of the same two boxes, so it would read 100 % whatever the poses.
 
+Inputs are checked before any scoring: a detection box outside its image, or reaching past it by more than half
+the image (corners [x1, y1, x2, y2] where BOP has [x, y, w, h]), stops with the file and the entry; rows of the
+results CSV (and detection entries) that repeat an earlier one exactly are kept, as BOP scores every row, and
+reported (a warning and a note under the paper table); a dataset without test_targets_bop19.json gets a
+warning, and the note under the BOP table says where the targets came from.
+
 Pose IoU, VSS, ADD and ADD-S are fractions/means over the found ground-truth instances. The ground truth of the
 paper metrics is every annotated instance (of a model) in the targets' images whose rendering falls in the
 image. BOP metrics: ``evaluate_bop`` on the targets (test_targets_bop19.json, else every (image, object) with an
@@ -35,6 +41,7 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera, xyxy boxes.
 from __future__ import annotations
 
 import json
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -132,16 +139,77 @@ def _full_masks(renderer, items, K) -> torch.Tensor:
 TARGET_RULES = {"toolkit": TOOLKIT_RULE, "visib_fract": VISIB_GT_MIN}  # targets= -> evaluate_bop's visib_gt_min
 
 
+# How far past the image's border a box may reach, as a fraction of the image's width or height: a box of the
+# whole object (ssd6d's, BOP's bbox_obj) reaches past it by the part of the object the image cuts off
+PAST_BORDER_TOLERANCE = 0.5
+
+
+def image_size(frame) -> tuple[int, int]:
+    """(width, height) of a frame's RGB image, from its header (the image is not read)."""
+    with Image.open(frame.rgb_path) as im:
+        return im.size
+
+
+def box_outside_image(box: np.ndarray, width: int, height: int) -> str | None:
+    """Why xyxy ``box`` cannot be a detection in a ``width`` x ``height`` image (None when it can): it does not
+    overlap the image, or reaches past its border by more than ``PAST_BORDER_TOLERANCE`` of the image's size."""
+    x1, y1, x2, y2 = box.tolist()
+    if x1 >= width or y1 >= height or x2 <= 0 or y2 <= 0:
+        return f"it lies outside the {width} x {height} image"
+    margin_x, margin_y = PAST_BORDER_TOLERANCE * width, PAST_BORDER_TOLERANCE * height
+    if x1 < -margin_x or y1 < -margin_y or x2 > width + margin_x or y2 > height + margin_y:
+        return (f"it reaches from ({x1:g}, {y1:g}) to ({x2:g}, {y2:g}), more than half the {width} x {height} "
+                "image past its border")
+    return None
+
+
 def check_detections_in_dataset(detections, frames, models, detections_json) -> None:
-    """ValueError naming the first detection whose image or object the dataset does not have."""
-    images = {(f.scene_id, f.im_id) for f in frames}
+    """ValueError naming the first detection whose image or object the dataset does not have, or whose box
+    lies outside its image or far past it (``box_outside_image``: corners given as [x1, y1, x2, y2], say)."""
+    frame_of = {(f.scene_id, f.im_id): f for f in frames}
+    sizes = {}
     for i, d in enumerate(detections):
-        if (d.scene_id, d.im_id) not in images:
-            raise ValueError(f"{detections_json}: detection {i}: image (scene {d.scene_id}, im {d.im_id}) "
-                             "is not in the dataset")
+        where = f"{detections_json}: detection {i}"
+        if (d.scene_id, d.im_id) not in frame_of:
+            raise ValueError(f"{where}: image (scene {d.scene_id}, im {d.im_id}) is not in the dataset")
         if d.obj_id not in models:
-            raise ValueError(f"{detections_json}: detection {i}: object {d.obj_id} is not a model of the "
-                             f"dataset {sorted(models)}")
+            raise ValueError(f"{where}: object {d.obj_id} is not a model of the dataset {sorted(models)}")
+        if (d.scene_id, d.im_id) not in sizes:
+            sizes[(d.scene_id, d.im_id)] = image_size(frame_of[(d.scene_id, d.im_id)])
+        problem = box_outside_image(d.box, *sizes[(d.scene_id, d.im_id)])
+        if problem is not None:
+            x1, y1, x2, y2 = d.box.tolist()
+            raise ValueError(f"{where}: 'bbox' [{x1:g}, {y1:g}, {x2 - x1:g}, {y2 - y1:g}] is not a box of image "
+                             f"(scene {d.scene_id}, im {d.im_id}): {problem}. BOP boxes are [x, y, w, h] (top-left "
+                             "corner, width, height), not corners [x1, y1, x2, y2]")
+
+
+def repeated_entries(items, key) -> int:
+    """How many of ``items`` repeat an earlier one exactly (equal ``key(item)``)."""
+    seen = set()
+    repeats = 0
+    for item in items:
+        k = key(item)
+        repeats += k in seen
+        seen.add(k)
+    return repeats
+
+
+def estimate_key(e) -> tuple:
+    return e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes()
+
+
+def detection_key(d) -> tuple:
+    return d.scene_id, d.im_id, d.obj_id, d.score, d.box.tobytes()
+
+
+def repeat_note(path, repeats: int, total: int, what: str) -> str | None:
+    """The warning (and report note) for ``repeats`` exact repeats among ``total`` entries of ``path``."""
+    if not repeats:
+        return None
+    return (f"{path}: {repeats} of {total} {what} repeat an earlier one exactly: they are kept and scored as "
+            "estimates of their own, as BOP scores every row (a repeat of a found instance's estimate is a false "
+            "positive, and can take a target's place in the BOP recalls); remove them if they are not meant")
 
 
 def _by_score(items) -> dict[tuple[int, int, int], list[int]]:
@@ -193,8 +261,7 @@ def paper_records(estimates, frames, models, renderer, detections=None) -> dict[
     records: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for frame in frames:
         gts = [g for g in frame.instances if g.obj_id in models]
-        with Image.open(frame.rgb_path) as im:  # the header only
-            size = im.size
+        size = image_size(frame)
         if (renderer.width, renderer.height) != size:
             renderer.resize(*size)
         gt_masks = _full_masks(renderer, gts, frame.K)
@@ -297,12 +364,15 @@ def write_plots(records, models, names, plot_dir: Path) -> list[Path]:
     return paths
 
 
+TARGETS_FILE = "test_targets_bop19.json"
+
+
 def dataset_targets(root: Path, frames) -> list[dict]:
     """BOP's test_targets_bop19.json when the dataset has it, else made the way BOP made those files (the
-    toolkit's ``get_im_targets``): per image and object, inst_count = its instances with visib_fract >= 0.1
-    (every instance without scene_gt_info.json), objects with none left out."""
-    if (root / "test_targets_bop19.json").is_file():
-        return load_targets(root)
+    toolkit's ``get_im_targets``) from every frame: per image and object, inst_count = its instances with
+    visib_fract >= 0.1 (every instance without scene_gt_info.json), objects with none left out."""
+    if (root / TARGETS_FILE).is_file():
+        return load_targets(root, TARGETS_FILE)
     counts = defaultdict(int)
     for f in frames:
         for g in f.instances:
@@ -327,13 +397,23 @@ def detection_note(detections_json, num_detections: int) -> str:
             "ADD and ADD-S from the rendered poses of their estimates.")
 
 
-def target_note(targets: str) -> str:
-    """Which ground truth the BOP recalls count (shown under the BOP table)."""
+def missing_targets_warning(targets_file: Path, num_images: int) -> str:
+    return (f"{targets_file} not found: the targets are made from the ground truth of all {num_images} images "
+            "of the split (per image and object, its instances >= 10 % visible), not BOP's list, which may hold "
+            "fewer images and instances; the BOP numbers are then not the leaderboard's. Put the dataset's "
+            f"{TARGETS_FILE} there to score on it")
+
+
+def target_note(targets: str, targets_file: Path | None) -> str:
+    """Which targets and which ground truth the BOP recalls count (shown under the BOP table); ``targets_file``
+    is the file they come from, None when they were made from the ground truth."""
+    source = (f"{targets_file}" if targets_file is not None else
+              f"the ground truth ({TARGETS_FILE} not found: per image and object, the instances >= 10 % visible)")
     if targets == "toolkit":
-        return ("Valid ground truth (targets): per image and object, the inst_count most visible instances "
-                "of test_targets_bop19.json (the BOP toolkit's rule).")
-    return ("Valid ground truth (targets): the instances of the targets' objects with visib_fract >= 0.1 (the "
-            "BOP toolkit's earlier rule, not the leaderboard's).")
+        return (f"Targets from {source}. Valid ground truth: per image and object, the inst_count most visible "
+                "instances (the BOP toolkit's rule).")
+    return (f"Targets from {source}. Valid ground truth: the instances of the targets' objects with visib_fract "
+            ">= 0.1 (the BOP toolkit's earlier rule, not the leaderboard's).")
 
 
 def evaluation_models(root) -> str:
@@ -362,12 +442,19 @@ def evaluate_results(
     frames = load_frames(root, split)
     estimates = read_results_csv(results_csv)
     check_estimates_in_dataset(estimates, frames, models, results_csv)
+    input_notes = [repeat_note(results_csv, repeated_entries(estimates, estimate_key), len(estimates), "rows")]
     boxes = None
     if detections is not None:
         detections = Path(detections)
         boxes = read_detections_json(detections)
         check_detections_in_dataset(boxes, frames, models, detections)
         link_detections(boxes, estimates, detections, results_csv)  # fails early, naming both files
+        input_notes.append(repeat_note(detections, repeated_entries(boxes, detection_key), len(boxes), "entries"))
+    input_notes = [note for note in input_notes if note is not None]  # shown under the paper table too
+    targets_file = root / TARGETS_FILE if (root / TARGETS_FILE).is_file() else None
+    missing_targets = [] if targets_file else [missing_targets_warning(root / TARGETS_FILE, len(frames))]
+    for note in [*input_notes, *missing_targets]:
+        warnings.warn(note, stacklevel=2)
     target_list = dataset_targets(root, frames)
     target_images = {(t["scene_id"], t["im_id"]) for t in target_list}
     frames = [f for f in frames if (f.scene_id, f.im_id) in target_images]
@@ -387,8 +474,8 @@ def evaluate_results(
 
     paper = paper_rows(records, names)
     bop_table = bop_rows(bop, names)
-    notes = [detection_note(detections, len(boxes or ()))]
-    bop_notes = [target_note(targets), *bop["notes"]]
+    notes = [detection_note(detections, len(boxes or ())), *input_notes]
+    bop_notes = [target_note(targets, targets_file), *bop["notes"]]
     markdown = (
         f"## Paper metrics ({len(estimates)} estimates, {sum(len(r.get('num_gt', ())) for r in records.values())}"
         f" ground-truth instances)\n\n{format_markdown(paper, PAPER_COLUMNS)}"
@@ -402,6 +489,7 @@ def evaluate_results(
     summary = {k: v for k, v in bop.items() if k not in ("errors", "recalls")}
     summary["recalls"] = {k: None if v is None else np.asarray(v).tolist() for k, v in bop["recalls"].items()}
     summary["targets"] = targets
+    summary["targets_file"] = None if targets_file is None else str(targets_file)
     meta = {"detections": None if detections is None else str(detections), "notes": notes}
     write_text_atomic(out_dir / "metrics.json",
                       json.dumps({"paper": paper, "paper_meta": meta, "bop": summary}, indent=1, default=str))

@@ -105,6 +105,9 @@ def test_evaluate_cli_prints_and_writes_the_report(toy_dataset, tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "| **mean** | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |" in out.stdout
     assert "visib_fract >= 0.1" in out.stdout
+    # the toy split has no test_targets_bop19.json: the report says where its targets came from, and warns
+    assert "Targets from the ground truth (test_targets_bop19.json not found" in out.stdout
+    assert "test_targets_bop19.json not found: the targets are made from the ground truth" in out.stderr
     metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
     assert metrics["bop"]["AR_MSSD"] == 1.0 and metrics["bop"]["targets"] == "visib_fract"
     assert metrics["paper_meta"]["detections"] == str(tmp_path / "detections.json")
