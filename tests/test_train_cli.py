@@ -17,10 +17,10 @@ from training.toy_bop import TINY_OVERRIDES, write_toy_bop_root
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import read_results_csv
+from ssd6d.data.dataset import BopDetectionDataset
 from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint
 from ssd6d.pipeline import build_detector
-from ssd6d.data.dataset import BopDetectionDataset
 from ssd6d.train import architecture_config, data_settings, train
 from ssd6d.training.batches import CollateWithTargets, LoaderBatches
 
@@ -139,8 +139,8 @@ def test_resume_from_a_run_directory_continues_its_step_count(tmp_path, toy_root
     assert stored["decoder"] == asdict(DecoderConfig(score_threshold=0.2)) and stored["refine"]["mode"] == "none"
     detector, meta, _ = build_detector(first / "checkpoints" / "last.pt")
     assert detector.decoder.config == DecoderConfig(score_threshold=0.2) and meta["inference"] == stored
-    explicit, _, _ = build_detector(first / "checkpoints" / "last.pt", {"top_k": 7})
-    assert explicit.decoder.config == DecoderConfig(top_k=7)
+    explicit, _, _ = build_detector(first / "checkpoints" / "last.pt", {"top_k": 7})  # over the stored ones
+    assert explicit.decoder.config == DecoderConfig(score_threshold=0.2, top_k=7)
     train(compose_train([*overrides, "train.steps=4", f"resume={first}"]), second)
     resumed = read_checkpoint(second / "checkpoints" / "last.pt")
     assert resumed["step"] == 4 and resumed["optimizer"]["state"][0]["step"] == 4

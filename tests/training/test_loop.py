@@ -119,7 +119,7 @@ def kill_after_step(monkeypatch, last_step: int) -> None:
 @pytest.mark.parametrize("killed_at", [6, 5])  # at an epoch's end (2 batches an epoch), and in the middle of one
 def test_a_resumed_run_with_random_augmentation_equals_an_unbroken_one_bit_for_bit(tmp_path, monkeypatch, killed_at):
     # the photometric augmentation draws from torch's global generator (conf/augment/photometric.yaml's settings)
-    settings = dict(steps=8, checkpoint_every=1, val_every=4, augment=PhotometricAugment())
+    settings = {"steps": 8, "checkpoint_every": 1, "val_every": 4, "augment": PhotometricAugment()}
     unbroken = make_trainer(tmp_path / "unbroken", **settings)
     unbroken.fit()
 
