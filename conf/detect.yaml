@@ -25,11 +25,13 @@ on_error: skip           # skip: report a failing image and go on (a count at th
                          # Either way results.csv holds the images done
 depth: null              # a folder of BOP depth PNGs named like the images (for refine=rgbd)
 depth_scale: 1.0         # depth PNG value * depth_scale = millimetres (BOP's scene_camera depth_scale)
+threads: null            # torch's CPU threads; null = the cores this process may use that are not busy
+                         # (a thread on a busy core holds every step up: 221 s a frame against 10.8 s)
 overlays: true
 render_outlines: true    # the best poses' model outlines (needs headless OpenGL); false = boxes and axes only
 
 hydra:
   run:
-    dir: ${out_dir}
+    dir: ${ssd6d_writable_dir:${out_dir}}  # out_dir, checked writable before Hydra opens its log file there
   job:
     chdir: false

@@ -17,8 +17,10 @@ says so). Everything goes to ``out_dir``: ``V{V}_R{R}_{mode}/results.csv`` and `
     python -m ssd6d.ablation checkpoint=... dataset_root=/data/bop/lmo "pool_sizes=[[1,1],[3,3]]" \\
         "refine_modes=[none,rgb]" infer.score_threshold=0.3
 
-The command line is ``key=value`` pairs (OmegaConf dotlist) over ``ABLATION_DEFAULTS``; ``infer.*`` default
-to conf/infer/'s (``DecoderConfig``). Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
+The command line is ``key=value`` pairs (OmegaConf dotlist) over ``ABLATION_DEFAULTS``. Decoding and
+refinement start from the checkpoint's stored settings, with each ``infer.*`` / ``refine.*`` key given over them
+(``ssd6d.pipeline.starting_decoder``, ``starting_refine``: the rule of ``detect`` and the API); the pool
+sizes and modes are the ablation's own. Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from ssd6d.data.bop import Frame, load_frames, load_targets, write_detections_js
 from ssd6d.eval.report import evaluate_results
 from ssd6d.eval.tables import write_text_atomic
 from ssd6d.infer import DecoderConfig
-from ssd6d.pipeline import build_detector, detect_frames
+from ssd6d.pipeline import build_detector, detect_frames, starting_refine
 from ssd6d.refine import REFINE_MODES, RefineConfig
 
 POOL_SIZES = ((1, 1), (3, 3), (12, 3))  # the top-1 pose, the paper's pool, the default (conf/infer)
@@ -50,7 +52,8 @@ ABLATION_DEFAULTS = {
     "split": "test",
     "pool_sizes": [list(p) for p in POOL_SIZES],
     "refine_modes": list(REFINE_MODES),
-    "refine": None,  # the settings of conf/refine/base.yaml (None = its defaults), run in each mode
+    "infer": {},  # conf/infer/ keys over the checkpoint's stored decoding ({}: the stored one)
+    "refine": {},  # conf/refine/ keys over the checkpoint's stored refinement, run in each mode
     "out_dir": None,  # None = runs/ablation/<time>
     "models_subdir": "models",
 }
@@ -93,16 +96,18 @@ def pool_ablation(
     models_subdir: str = "models",
     eval_models_subdir: str | None = None,
     names: Mapping[int, str] | None = None,
-    refine: RefineConfig = RefineConfig(),
+    refine: RefineConfig | Mapping | None = None,
 ) -> dict:
     """Detect, refine and evaluate ``split`` of ``dataset_root`` for every pool size and refinement mode.
 
     Args:
         checkpoint: an ssd6d checkpoint (.pt). dataset_root: a BOP dataset with ``models_subdir`` meshes.
         pool_sizes: (V, R) pairs, the infer group's top_views, top_inplanes. refine_modes: of "none", "rgb", "rgbd".
-        infer: conf/infer/ options (default: DecoderConfig's); top_views / top_inplanes are replaced.
+        infer: conf/infer/ options over the checkpoint's stored decoding (None: the stored one, else the
+            defaults); top_views / top_inplanes are replaced.
         eval_models_subdir, names: as evaluate_results' models_subdir and names.
-        refine: the refinement settings, run with each mode of ``refine_modes``.
+        refine: the refinement settings (a RefineConfig, or conf/refine/ options over the stored ones),
+            run with each mode of ``refine_modes``.
     Returns:
         ``{"rows": [one dict per setting, keys COLUMNS], "notes": [str], "markdown": str}``; also written to
         ``out_dir/ablation.csv`` and ``ablation.md``.
@@ -128,16 +133,13 @@ def pool_ablation(
     rows, renderer = [], None
     try:
         for views, inplanes in pools:
-            options = {
-                **(default_infer() if infer is None else dict(infer)),
-                "top_views": views,
-                "top_inplanes": inplanes,
-            }
-            detector, _, models = build_detector(checkpoint, options, root, models_subdir)
+            options = {**(infer or {}), "top_views": views, "top_inplanes": inplanes}
+            detector, meta, models = build_detector(checkpoint, options, root, models_subdir)
+            settings = starting_refine(meta["inference"], refine)
             for mode in modes:
                 setting = out_dir / f"V{views}_R{inplanes}_{mode}"
                 boxes = []  # the network's boxes: detection F1 from them, pose IoU from the rendered poses
-                estimates, renderer, seconds = detect_frames(detector, models, frames, replace(refine, mode=mode),
+                estimates, renderer, seconds = detect_frames(detector, models, frames, replace(settings, mode=mode),
                                                              renderer=renderer, boxes=boxes)
                 write_results_csv(setting / "results.csv", estimates)
                 write_detections_json(setting / "detections.json", boxes)
@@ -215,9 +217,7 @@ def read_ablation_csv(path) -> list[dict]:
 
 
 def main(argv: Sequence[str]) -> dict:
-    cfg = OmegaConf.merge(
-        OmegaConf.create({**ABLATION_DEFAULTS, "infer": default_infer()}), OmegaConf.from_dotlist(list(argv))
-    )
+    cfg = OmegaConf.merge(OmegaConf.create(ABLATION_DEFAULTS), OmegaConf.from_dotlist(list(argv)))
     for key in ("checkpoint", "dataset_root"):
         if OmegaConf.is_missing(cfg, key):
             raise SystemExit(
@@ -234,7 +234,7 @@ def main(argv: Sequence[str]) -> dict:
         OmegaConf.to_container(cfg.infer, resolve=True),
         out_dir,
         cfg.models_subdir,
-        refine=RefineConfig.from_dict(OmegaConf.to_container(cfg.refine, resolve=True) or {}),
+        refine=OmegaConf.to_container(cfg.refine, resolve=True),
     )
     print(result["markdown"])
     print(f"tables and per-setting results: {Path(out_dir).resolve()}")

@@ -2,13 +2,17 @@
 
     import ssd6d
     detector = ssd6d.load_detector("lmo")               # a shipped name or a checkpoint path
-    poses = detector(image, K, refine="rgb")            # image: (H, W, 3) uint8 RGB, a path, or (3, H, W) [0, 1]
+    poses = detector(image, K, refine="rgb")            # image: (H, W, 3) uint8 RGB, a path, or a (3, H, W) tensor
     for pose in poses:
         print(pose.name, pose.score, pose.box, pose.R, pose.t)   # t in metres, x_cam = R @ x_model + t
     metrics = ssd6d.evaluate_results("results.csv", "/data/bop/lmo")  # any BOP results CSV
 
 Conventions as everywhere in ssd6d: metres, OpenCV camera, ``xyxy`` pixel boxes. With ``K=None`` the camera
 is the checkpoint's training K scaled to the image (as ``python -m ssd6d.detect intrinsics=null``).
+
+The API and ``python -m ssd6d.detect`` share every decision: the settings a run starts from (the checkpoint's
+stored ones, key by key under what is given: ``ssd6d.pipeline.starting_decoder``, ``starting_refine``), how
+an image, a depth map and K are checked (``ssd6d.inputs``), and the CPU threads (``ssd6d.environment``).
 """
 
 from __future__ import annotations
@@ -19,12 +23,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from ssd6d.environment import use_threads
 from ssd6d.eval.report import evaluate_results as _evaluate_results
 from ssd6d.infer import DecoderConfig
-from ssd6d.io import read_rgb
-from ssd6d.pipeline import build_detector, detect_image, intrinsics_for, refine_templates
+from ssd6d.inputs import checked_depth, checked_image, checked_intrinsics
+from ssd6d.pipeline import build_detector, detect_image, intrinsics_for, refine_templates, starting_refine
 from ssd6d.refine import RefineConfig, Templates
 
 
@@ -45,10 +49,11 @@ class PoseDetector:
     """A loaded checkpoint: call it on an image for its poses (``load_detector`` makes one)."""
 
     def __init__(self, checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping | None = None,
-                 refine: RefineConfig | Mapping | str | None = None, device: str = "cpu", dataset_root=None):
+                 refine: RefineConfig | Mapping | str | None = None, device: str = "cpu", dataset_root=None,
+                 threads: int | None = None):
+        self.threads = use_threads(threads)
         self.detector, self.meta, self.models = build_detector(checkpoint, infer, dataset_root, device=device)
-        stored = self.meta["inference"].get("refine")  # what its test stage ran, when training stored it
-        self.refine = RefineConfig.of(refine if refine is not None else stored)
+        self.refine = starting_refine(self.meta["inference"], refine)
         self.names: dict[int, str] = self.meta["names"]
         self._templates: dict[RefineConfig, Templates | None] = {}
 
@@ -64,47 +69,43 @@ class PoseDetector:
 
     def __call__(self, image, K=None, refine: RefineConfig | Mapping | str | None = None,
                  depth=None) -> list[Pose]:
-        """The poses in ``image`` (an (H, W, 3) uint8 RGB array, an image path, or a (3, H, W) float tensor in
-        [0, 1]) with intrinsics ``K`` (3, 3) (None: the checkpoint's, scaled to the image), best score first.
-        ``refine``: "none" | "rgb" | "rgbd" or a ``RefineConfig`` (None: the detector's); "rgbd" needs
-        ``depth`` (H, W) metres."""
-        rgb = as_rgb_uint8(image)
+        """The poses in ``image`` (an (H, W, 3) uint8 RGB array, an image path, or a (3, H, W) tensor: uint8
+        0-255 as ``torchvision.io.read_image`` gives, or floating point in [0, 1]) with intrinsics ``K`` (3, 3)
+        (None: the checkpoint's, scaled to the image), best score first. ``refine``: a mode "none" | "rgb" |
+        "rgbd" (the checkpoint's stored settings in that mode, as ``detect refine=rgb``), a partial mapping over
+        the stored settings, or a ``RefineConfig`` (None: the detector's); "rgbd" needs ``depth`` (H, W) metres,
+        pixel for pixel with the image. Each input is checked as it enters (``ssd6d.inputs``)."""
+        rgb = checked_image(image)
         height, width = rgb.shape[:2]
         if K is None:
             K = intrinsics_for((width, height), np.asarray(self.meta["K"], float),
                                (self.meta["width"], self.meta["height"]), "of the checkpoint", scale=True)
-        refine = self.refine if refine is None else RefineConfig.of(refine)
+        K = checked_intrinsics(K)
+        refine = self.refine if refine is None else starting_refine(self.meta["inference"], refine)
         if refine.mode == "rgbd" and depth is None:
             raise ValueError("refine='rgbd' needs depth=(H, W) metres")
-        depth = None if depth is None else torch.as_tensor(np.asarray(depth), dtype=torch.float64)
-        detections = detect_image(self.detector, rgb, np.asarray(K, float), refine, self.templates(refine), depth)
+        depth = None if depth is None else checked_depth(depth, (width, height))
+        detections = detect_image(self.detector, rgb, K, refine, self.templates(refine), depth)
         return [Pose(int(i), self.names.get(int(i), str(int(i))), float(s), b.numpy(), r.numpy(), p.numpy())
                 for i, s, b, r, p in zip(detections.obj_ids, detections.scores, detections.boxes,
                                          detections.best_R, detections.best_t)]
 
 
 def as_rgb_uint8(image) -> np.ndarray:
-    """(H, W, 3) uint8 RGB from an image path, such an array, or a (3, H, W) float tensor in [0, 1]."""
-    if isinstance(image, (str, Path)):
-        return read_rgb(image)
-    if isinstance(image, torch.Tensor):
-        if image.dim() != 3 or image.shape[0] != 3:
-            raise ValueError(f"an image tensor must be (3, H, W) in [0, 1], got {tuple(image.shape)}")
-        image = (image.detach().cpu().clamp(0, 1).permute(1, 2, 0) * 255).round().byte().numpy()
-    image = np.asarray(image)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ValueError(f"an image array must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
-    return image
+    """(H, W, 3) uint8 RGB of what ``PoseDetector`` takes as an image (``ssd6d.inputs.checked_image``)."""
+    return checked_image(image)
 
 
 def load_detector(checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping | None = None,
                   refine: RefineConfig | Mapping | str | None = None, device: str = "cpu",
-                  dataset_root=None) -> PoseDetector:
+                  dataset_root=None, threads: int | None = None) -> PoseDetector:
     """A ``PoseDetector`` of ``checkpoint``: a shipped name (``"lmo"``) or a ``.pt`` path. ``infer``: decoding
-    settings (``DecoderConfig`` or a partial mapping such as ``{"score_threshold": 0.3}``; None: those the
-    checkpoint was tested with, else the defaults). ``refine``: the default refinement of each call.
-    ``dataset_root``: a BOP dataset whose models/ replace the meshes stored in the checkpoint."""
-    return PoseDetector(checkpoint, infer, refine, device, dataset_root)
+    settings (a ``DecoderConfig``, whole, or a partial mapping such as ``{"score_threshold": 0.3}`` over those
+    the checkpoint was tested with, else over the defaults). ``refine``: the default refinement of each call
+    (a mode name, a partial mapping over the stored settings, or a ``RefineConfig``). ``dataset_root``: a BOP
+    dataset whose models/ replace the meshes stored in the checkpoint. ``threads``: torch's CPU threads for
+    this process (None: ``ssd6d.environment.default_threads``, the cores it may use that are not busy)."""
+    return PoseDetector(checkpoint, infer, refine, device, dataset_root, threads)
 
 
 def evaluate_results(results_csv, dataset_root, out_dir=None, **options) -> dict:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
@@ -33,8 +32,7 @@ from ssd6d.configs import CONF_DIR
 from ssd6d.data.synth import write_synthetic_dataset
 from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
-from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
-from ssd6d.pipeline import checkpoint_inference, test_checkpoint
+from ssd6d.pipeline import test_checkpoint
 from ssd6d.refine import RefineConfig
 from ssd6d.train import train
 
@@ -81,9 +79,8 @@ def run_demo(overrides: list[str]) -> dict:
         print(f"[5/5] the shipped checkpoint {real.checkpoint!r} on {LMO_FRAMES_ROOT.name}: three real LM-O "
               f"frames (refine={real.refine})")
         # as the checkpoint was measured: its stored decoding (infer=None) and refinement, in the mode asked for
-        stored = checkpoint_inference(read_checkpoint(resolve_checkpoint(real.checkpoint))).get("refine")
         real_report = test_checkpoint(real.checkpoint, LMO_FRAMES_ROOT, run_dir / "real_frames", None, "test",
-                                      replace(RefineConfig.of(stored or refine), mode=real.refine))
+                                      real.refine)
         print(real_report["markdown"])
         if real_report["stages"]:
             print(stage_summary(real_report["stages"]))

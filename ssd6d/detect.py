@@ -7,12 +7,21 @@ and with ``intrinsics=null`` the camera is the checkpoint's training K scaled to
 
 Decoding and refinement start from the settings a checkpoint was tested with, when it stores them
 (``checkpoint_settings=true``): the shipped ``lmo`` detects as its published numbers were measured. What the
-command line types (``refine=none``, ``infer.top_k=5``) still wins, key by key.
+command line types (``refine=none``, ``infer.top_k=5``) still wins, key by key: the rule of the Python API too
+(``ssd6d.pipeline.starting_decoder``, ``starting_refine``), and images, depth and K are checked by the same
+functions (``ssd6d.inputs``).
+
+Images are numbered as BOP's ``im_id``: a numeric name is its number (``000003.png`` -> 3); the others, in
+sorted order, their place in the folder, moved past any number a name already holds. ``image_ids.csv``
+beside ``results.csv`` maps each number to its file.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import time
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
@@ -26,8 +35,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import write_detections_json, write_results_csv
+from ssd6d.environment import use_threads
 from ssd6d.infer.overlay import draw_detections
-from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_png, read_rgb, write_png
+from ssd6d.inputs import check_writable_folder, checked_depth, checked_image
+from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_png, write_atomic, write_png
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d.pipeline import (
     build_detector,
@@ -36,6 +47,8 @@ from ssd6d.pipeline import (
     intrinsics_for,
     refine_templates,
     renderer_for,
+    starting_decoder,
+    starting_refine,
 )
 from ssd6d.refine import RefineConfig
 
@@ -54,16 +67,36 @@ def image_paths(path: Path) -> list[Path]:
     return images
 
 
-def image_id(path: Path, index: int) -> int:
-    return int(path.stem) if path.stem.isdigit() else index
+def image_ids(paths: list[Path]) -> list[int]:
+    """One distinct ``im_id`` per image of ``paths`` (sorted): a numeric name's number; any other name its
+    index in ``paths``, moved up past the numbers already held, so that two images never share one."""
+    held = {int(p.stem) for p in paths if p.stem.isdigit()}
+    ids, last = [], -1
+    for index, path in enumerate(paths):
+        if path.stem.isdigit():
+            ids.append(int(path.stem))
+            continue
+        number = max(index, last + 1)
+        while number in held:
+            number += 1
+        held.add(number)
+        ids.append(last := number)
+    return ids
+
+
+def write_image_ids(path: Path, paths: list[Path], ids: list[int]) -> None:
+    """``im_id,file`` rows: which image each number of ``results.csv`` stands for."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(("im_id", "file"))
+    writer.writerows(zip(ids, (p.name for p in paths)))
+    write_atomic(path, buffer.getvalue().encode())
 
 
 def read_depth(path: Path, depth_scale: float, size: tuple[int, int]) -> torch.Tensor:
-    """(H, W) metres from a BOP depth PNG (value * depth_scale = mm); ValueError when unreadable or mis-sized."""
-    depth = read_depth_png(path)
-    if depth.shape[::-1] != tuple(size):
-        raise ValueError(f"{path}: depth is {depth.shape[1]} x {depth.shape[0]}, the image {size[0]} x {size[1]}")
-    return torch.from_numpy(depth.astype(np.float64) * depth_scale / 1000.0)
+    """(H, W) metres from a BOP depth PNG (value * depth_scale = mm), checked as every door checks depth
+    (``ssd6d.inputs.checked_depth``); ValueError naming the file when unreadable, mis-sized or implausible."""
+    return checked_depth(read_depth_png(path).astype(np.float64) * depth_scale / 1000.0, size, str(path))
 
 
 def detection_summary(detections, meta: dict, shown: int = 5) -> str:
@@ -82,34 +115,37 @@ def typed_keys(overrides) -> set[str]:
     return {override.key_or_group for override in OverridesParser.create().parse_overrides(list(overrides))}
 
 
-def starting_from(stored: dict, configured: DictConfig, group: str, typed: set[str]) -> dict:
-    """The ``group`` settings ("infer" or "refine") to run: the checkpoint's ``stored`` ones over the
-    ``configured`` group (which fills keys newer than the checkpoint), except every key under ``group`` that
-    was ``typed``, which keeps its configured value. Selecting the refine group (``refine=none``) types its
-    mode."""
-    settings = OmegaConf.merge(configured, stored)
+def typed_settings(configured: DictConfig, group: str, typed: set[str]) -> dict:
+    """The ``group`` settings ("infer" or "refine") the command line typed, as a partial mapping of their
+    configured values (``infer.top_k=5`` -> ``{"top_k": 5}``); selecting the refine group (``refine=rgb``) types
+    its mode."""
+    given = {}
     for key in sorted(typed):
-        if key == group and group == "refine":
+        if key == group == "refine":
             key = "refine.mode"
         if key.startswith(f"{group}."):
-            name = key.removeprefix(f"{group}.")
-            OmegaConf.update(settings, name, OmegaConf.select(configured, name), merge=False)
-    return OmegaConf.to_container(settings, resolve=True)
+            *parents, name = key.removeprefix(f"{group}.").split(".")
+            node = given
+            for parent in parents:
+                node = node.setdefault(parent, {})
+            value = OmegaConf.select(configured, key.removeprefix(f"{group}."))
+            node[name] = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+    return given
 
 
 def run_settings(cfg: DictConfig, checkpoint: Path, typed: set[str]) -> tuple[dict, dict, str]:
-    """(decoding, refinement, where they came from) for ``cfg``: the infer and refine groups, or, with
-    ``checkpoint_settings`` and a checkpoint that stores its test settings, those with ``typed`` on top."""
-    infer, refine = (OmegaConf.to_container(cfg[group], resolve=True) for group in ("infer", "refine"))
+    """(decoding, refinement, where they came from) for ``cfg``: with ``checkpoint_settings`` and a checkpoint
+    that stores its test settings, those with the ``typed`` keys over them (the API's rule,
+    ``starting_decoder``, ``starting_refine``); else the infer and refine groups."""
     stored = checkpoint_inference(read_checkpoint(checkpoint)) if cfg.checkpoint_settings else {}
-    if not stored:
-        return infer, refine, "the infer and refine groups"
-    if "decoder" in stored:
-        infer = starting_from(stored["decoder"], cfg.infer, "infer", typed)
-    if "refine" in stored:
-        refine = starting_from(stored["refine"], cfg.refine, "refine", typed)
-    mine = sorted(key for key in typed if key.split(".")[0] in ("infer", "refine"))
-    return infer, refine, "the checkpoint's stored settings" + (f", with {', '.join(mine)} as typed" if mine else "")
+    if stored:
+        infer, refine = (typed_settings(cfg[group], group, typed) for group in ("infer", "refine"))
+        mine = sorted(key for key in typed if key.split(".")[0] in ("infer", "refine"))
+        source = "the checkpoint's stored settings" + (f", with {', '.join(mine)} as typed" if mine else "")
+    else:
+        infer, refine = (OmegaConf.to_container(cfg[group], resolve=True) for group in ("infer", "refine"))
+        source = "the infer and refine groups"
+    return asdict(starting_decoder(stored, infer)), asdict(starting_refine(stored, refine)), source
 
 
 def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
@@ -121,6 +157,8 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     ``results.csv`` holds the estimates of every image done."""
     if cfg.on_error not in ON_ERROR:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
+    out_dir = check_writable_folder(to_absolute_path(cfg.out_dir))  # before any work: none of it is lost
+    threads = use_threads(cfg.threads)
     checkpoint = resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path("."))
     infer, refine, source = run_settings(cfg, checkpoint, typed)
     refine = RefineConfig.of(refine)
@@ -131,7 +169,7 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
         to_absolute_path(cfg.dataset_root) if cfg.dataset_root else None, cfg.models_subdir, cfg.device,
     )
     print(f"decoding (score >= {infer['score_threshold']}, top {infer['top_k']}) and refinement "
-          f"({refine.mode}) from {source}")
+          f"({refine.mode}) from {source}; {threads} CPU thread(s)")
     if cfg.intrinsics:
         source = to_absolute_path(cfg.intrinsics)
         K, *size = read_camera_json(source)
@@ -140,13 +178,14 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     intrinsics = partial(intrinsics_for, K=K, size=tuple(size), source=source, scale=not cfg.intrinsics)
     templates = refine_templates(models, refine)
 
-    out_dir = Path(to_absolute_path(cfg.out_dir))
     paths = image_paths(Path(to_absolute_path(cfg.input)))
+    ids = image_ids(paths)
+    write_image_ids(out_dir / "image_ids.csv", paths, ids)
     renderer, estimates, boxes, failed = None, [], [], []
     try:
-        for index, path in enumerate(paths):
+        for path, im_id in zip(paths, ids):
             try:
-                image_estimates, image_boxes, renderer = detect_one(cfg, detector, meta, models, path, index,
+                image_estimates, image_boxes, renderer = detect_one(cfg, detector, meta, models, path, im_id,
                                                                     intrinsics, (refine, templates), renderer, out_dir)
                 estimates += image_estimates
                 boxes += image_boxes
@@ -168,10 +207,11 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     return csv_path
 
 
-def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, refinement, renderer, out_dir: Path):
+def detect_one(cfg, detector, meta, models, path: Path, im_id: int, intrinsics, refinement, renderer,
+               out_dir: Path):
     """Detect in one image (``refinement``: the RefineConfig and its templates) and write its overlay. Returns
     its pose estimates, their 2D detections (network boxes) and the (maybe new) renderer of the overlays."""
-    rgb = read_rgb(path)
+    rgb = checked_image(path)
     height, width = rgb.shape[:2]
     K = intrinsics((width, height))
     depth = None
@@ -185,7 +225,6 @@ def detect_one(cfg, detector, meta, models, path: Path, index: int, intrinsics, 
         if cfg.render_outlines:
             renderer = renderer_for(renderer, models, width, height)
         write_png(out_dir / "overlays" / f"{path.stem}.png", draw_detections(rgb, detections, K, models, renderer))
-    im_id = image_id(path, index)
     return (detections.to_pose_estimates(cfg.scene_id, im_id, seconds),
             detections.to_detections_2d(cfg.scene_id, im_id, seconds), renderer)
 

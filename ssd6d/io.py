@@ -74,12 +74,27 @@ def read_depth_png(path: str | Path) -> np.ndarray:
 
 
 def read_camera_json(path: str | Path) -> tuple[np.ndarray, int, int]:
-    """K (3, 3) and (width, height) from a BOP camera.json (fx, fy, cx, cy, width, height)."""
+    """K (3, 3) and (width, height) from a BOP camera.json (fx, fy, cx, cy, width, height); ValueError naming
+    the file and the key that is missing or not a number."""
     try:
-        cam = json.loads(Path(path).read_text())
-        K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
-        return K, int(cam["width"]), int(cam["height"])
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ValueError(
-            f"{path}: expected a BOP camera.json with fx, fy, cx, cy, width, height ({err})"
-        ) from err
+        cam = dict(json.loads(Path(path).read_text()))  # a JSON list or number is no camera either
+    except (OSError, TypeError, ValueError) as err:
+        raise ValueError(f"{path}: expected a BOP camera.json with fx, fy, cx, cy, width, height ({err})") from err
+    fx, fy, cx, cy, width, height = (camera_number(cam, key, path) for key in CAMERA_KEYS)
+    if fx <= 0 or fy <= 0 or width < 1 or height < 1 or width != int(width) or height != int(height):
+        raise ValueError(f"{path}: fx, fy must be positive and width, height positive integers, got fx={fx}, "
+                         f"fy={fy}, width={width}, height={height}")
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), int(width), int(height)
+
+
+CAMERA_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
+
+
+def camera_number(cam: dict, key: str, path) -> float:
+    """``cam[key]`` as a finite number (JSON's true/false and strings are not)."""
+    if key not in cam:
+        raise ValueError(f"{path}: the key {key!r} is missing; a BOP camera.json has {', '.join(CAMERA_KEYS)}")
+    value = cam[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise ValueError(f"{path}: {key} must be a number (pixels), got {value!r}")
+    return float(value)

@@ -1,7 +1,10 @@
 """Checkpoint -> detections -> refined, verified poses -> evaluation: the glue the CLIs share.
 
 ``build_detector`` makes a ``Detector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
-object models unless a dataset is given; a ``DecoderConfig``, ``conf/infer/``); ``detect_image`` runs it on one
+object models unless a dataset is given; a ``DecoderConfig``, ``conf/infer/``); ``starting_decoder`` and
+``starting_refine`` are the one rule for the settings a run starts from, whichever door it came in by (the
+``detect`` CLI, the API, the demo, the ablation): the checkpoint's stored ones, overridden key by key by what
+the caller gives; ``detect_image`` runs it on one
 image and, with a ``RefineConfig`` of mode "rgb" | "rgbd" (``conf/refine/``), refines and verifies every
 hypothesis pool against the objects' view templates (``refine_templates``), optionally rescoring each
 detection by its pose's verification (``rescored``); ``detect_frames`` does that
@@ -47,8 +50,8 @@ ANISOTROPY_TOLERANCE = 0.01
 def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dataset_root=None,
                    models_subdir: str = "models", device: str = "cpu"):
     """The Detector of a checkpoint (a path or a shipped name, ``ssd6d.model.checkpoint.resolve_checkpoint``).
-    ``infer``: the decoding settings (a ``DecoderConfig`` or a ``conf/infer`` mapping); None = the ones the
-    checkpoint's test stage used (stored by training, ``checkpoint_inference``), else the defaults. The
+    ``infer``: the decoding settings, as ``starting_decoder`` reads them (a ``DecoderConfig``, whole, or a
+    partial mapping over the ones the checkpoint's test stage used; None: those, else the defaults). The
     object models come from ``dataset_root/models_subdir`` when given, else from the checkpoint itself, else
     (a checkpoint without objects) from its training dataset (``models_for_checkpoint``). Returns
     (detector, meta, models); meta gains ``names`` ``{obj_id: name}`` and ``inference`` (the stored
@@ -61,7 +64,7 @@ def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dat
     stored = checkpoint_inference(payload)
     meta = dict(payload["meta"], names=checkpoint_object_names(payload), inference=stored)
     views = ViewConfig.from_meta(meta)
-    decoder = DecoderConfig.of(stored.get("decoder") if infer is None else infer)
+    decoder = starting_decoder(stored, infer)
     detector = Detector(model, meta["obj_ids"], models, views.views(), views.inplanes(), decoder,
                         image_size=meta["image_size"], tiles=meta.get("tiles", 1))
     return detector, meta, models
@@ -71,6 +74,36 @@ def checkpoint_inference(payload: dict) -> dict:
     """The decoding and refinement settings a checkpoint's test stage used, ``{"decoder": {...}, "refine":
     {...}}`` (``ssd6d.train`` stores them in ``extra["inference"]``); ``{}`` for checkpoints without."""
     return dict((payload.get("extra") or {}).get("inference") or {})
+
+
+def starting_decoder(stored: Mapping, infer: DecoderConfig | Mapping | None = None) -> DecoderConfig:
+    """The decoding a run starts from: a ``DecoderConfig`` as it is; else the checkpoint's ``stored`` decoder
+    (``checkpoint_inference``; the defaults where it has none) with each key of the mapping ``infer`` over it
+    (``{"score_threshold": 0.3}`` keeps the stored top_k and max_per_class)."""
+    if isinstance(infer, DecoderConfig):
+        return infer
+    return DecoderConfig.of(merged(stored.get("decoder") or {}, infer or {}))
+
+
+def starting_refine(stored: Mapping, refine: RefineConfig | Mapping | str | None = None) -> RefineConfig:
+    """The refinement a run starts from: a ``RefineConfig`` as it is; else the checkpoint's ``stored``
+    refinement (the defaults in mode "none" where it has none) with the mapping ``refine`` over it, key by key
+    (nested too: ``{"rgb": {"n_rounds": 4}}``). A mode name ("rgb") is ``{"mode": "rgb"}``: the stored
+    settings in that mode, as ``detect refine=rgb`` runs them."""
+    if isinstance(refine, RefineConfig):
+        return refine
+    if isinstance(refine, str):
+        refine = {"mode": refine}
+    return RefineConfig.from_dict(merged(stored.get("refine") or {"mode": "none"}, refine or {}))
+
+
+def merged(base: Mapping, given: Mapping) -> dict:
+    """``base`` with every key of ``given`` over it; mappings under the same key are merged the same way."""
+    out = dict(base)
+    for key, value in given.items():
+        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
+        out[key] = merged(out[key], value) if both else value
+    return out
 
 
 def refine_templates(models: dict, refine: RefineConfig) -> Templates | None:
@@ -170,8 +203,8 @@ def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig
 def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Mapping | None, split: str = "test",
                     refine: RefineConfig | dict | str | None = None, names: dict[int, str] | None = None,
                     overlays: bool = True) -> dict:
-    """Detect every frame of ``dataset_root/split`` with ``checkpoint`` (decoding as ``infer`` says, see
-    ``build_detector``; refining as ``RefineConfig.of(refine)``); writes ``out_dir/results.csv``,
+    """Detect every frame of ``dataset_root/split`` with ``checkpoint`` (decoding and refining as ``infer`` and
+    ``refine`` say over the checkpoint's stored settings, ``starting_decoder``, ``starting_refine``); writes ``out_dir/results.csv``,
     ``out_dir/detections.json`` (the network's 2D boxes), ``out_dir/overlays/``, the evaluation report
     ``out_dir/eval/`` (``ssd6d.eval.report``) and the stage report ``out_dir/eval/stages.md`` (and its
     ``targets.csv``, ``stage_recall.png``; ``ssd6d.eval.stages``). Returns the evaluation's dict with
@@ -184,7 +217,8 @@ def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Ma
     targets = [t for t in dataset_targets(root, frames) if t["obj_id"] in models]
     stages = StageGatherer(targets, load_models(root, evaluation_models(root)))
     boxes = []
-    estimates, renderer, _ = detect_frames(detector, models, frames, RefineConfig.of(refine),
+    refine = starting_refine(meta["inference"], refine)
+    estimates, renderer, _ = detect_frames(detector, models, frames, refine,
                                            out_dir / "overlays" if overlays else None, boxes=boxes, stages=stages)
     write_results_csv(out_dir / "results.csv", estimates)
     write_detections_json(out_dir / "detections.json", boxes)

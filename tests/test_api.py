@@ -13,9 +13,10 @@ import ssd6d
 from ssd6d.assets import LMO_FRAMES_ROOT
 from ssd6d.data.bop import PoseEstimate, load_frames, write_results_csv
 from ssd6d.eval.pose import add
+from ssd6d.infer import DecoderConfig
 from ssd6d.pipeline import detect_image
 
-INFER = {"score_threshold": 0.3, "top_k": 20}
+INFER = {"score_threshold": 0.3}  # the README's example: the rest as the checkpoint stores it
 
 
 @pytest.fixture(scope="module")
@@ -41,15 +42,25 @@ def test_poses_match_the_pipeline_and_find_objects(detector, frames):
     for p in poses:
         assert p.R.shape == (3, 3) and p.t.shape == (3,) and 0.2 < p.t[2] < 3.0  # metres, in front
         np.testing.assert_allclose(p.R @ p.R.T, np.eye(3), atol=1e-5)
-    # the same image as an array and as a tensor gives the same poses
-    tensor = frame.read_rgb()
-    assert [p.obj_id for p in detector(tensor, frame.K, refine="none")] == [p.obj_id for p in poses]
+    # the same image as an array, a [0, 1] float tensor and a (3, H, W) uint8 one (as torchvision.io.read_image
+    # gives it) gives the same poses
+    for tensor in (frame.read_rgb(), torch.from_numpy(rgb).permute(2, 0, 1)):
+        same = detector(tensor, frame.K, refine="none")
+        assert [(p.obj_id, p.score) for p in same] == [(p.obj_id, p.score) for p in poses]
     # the pipeline finds some real objects: at least one pose within a diameter of its ground truth
     models = detector.models
     close = [float(add(torch.from_numpy(p.R), torch.from_numpy(p.t), torch.from_numpy(g.R), torch.from_numpy(g.t),
                        torch.from_numpy(models[g.obj_id].mesh.vertices)))
              < models[g.obj_id].diameter for p in poses for g in frame.instances if g.obj_id == p.obj_id]
     assert any(close)
+
+
+def test_a_partial_infer_keeps_the_rest_of_the_stored_decoding(detector, tmp_path):
+    """As ``detect infer.score_threshold=0.3`` does: the stored top_k 20 and max_per_class 2 stay."""
+    stored = detector.meta["inference"]["decoder"]
+    assert (stored["top_k"], stored["max_per_class"]) == (20, 2)  # what the shipped checkpoint was tested with
+    expected = DecoderConfig.of(stored, score_threshold=0.3, cache_dir=detector.detector.decoder.config.cache_dir)
+    assert detector.detector.decoder.config == expected
 
 
 def test_default_intrinsics_are_the_checkpoints_scaled(detector, frames):

@@ -1,7 +1,12 @@
-"""python -m ssd6d.detect with a tiny untrained checkpoint: CSV + overlays, forced / no detections, bad input."""
+"""python -m ssd6d.detect with a tiny untrained checkpoint: CSV + overlays, forced / no detections, bad input,
+and the Python API beside it: the same settings and input checks through either door."""
 
 import json
+import os
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -10,10 +15,13 @@ import torch
 import trimesh
 from hydra import compose, initialize_config_dir
 
+import ssd6d
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_models
-from ssd6d.detect import detect, typed_keys
+from ssd6d.detect import detect, image_ids, typed_keys
+from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import build_ssd6d, save_checkpoint
+from ssd6d.refine import RefineConfig, RgbRefineConfig
 
 OBJ_IDS = [2, 4]
 K = [[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]]  # of 320 x 240 training images
@@ -194,3 +202,129 @@ def test_a_run_folder_given_as_checkpoint_is_named_a_folder(setup, tmp_path):
     (run_dir / "checkpoints" / "best.pt").write_bytes(checkpoint.read_bytes())
     with pytest.raises(IsADirectoryError, match=r"run is a folder, not a checkpoint file; it holds .*best.pt"):
         run(setup, tmp_path / "out", f"checkpoint={run_dir}")
+
+
+# Every door gives the same answer (issue 29): the API and the CLI share the settings rule and the input checks.
+
+STORED = {  # what a trained checkpoint stores of its test stage: these differ from the library defaults
+    "decoder": {"score_threshold": 0.0, "top_k": 3, "max_per_class": 1, "top_views": 3, "top_inplanes": 3},
+    "refine": {"mode": "none", "rescore": True, "depth_search": 0.05, "templates": {"view_level": 1, "size": 64},
+               "rgb": {"n_rounds": 2, "n_iters": 2}},
+}
+
+
+@pytest.fixture(scope="module")
+def tested(setup):
+    """``setup``'s checkpoint with stored test settings (``STORED``, caches in its folder)."""
+    root, checkpoint, _ = setup
+    stored = {"decoder": dict(STORED["decoder"], cache_dir=str(root / "cache")),
+              "refine": dict(STORED["refine"], cache_dir=str(root / "cache"))}
+    path = root / "tested.pt"
+    torch.save(dict(torch.load(checkpoint, weights_only=False), extra={"inference": stored}), path)
+    return path
+
+
+def test_the_api_and_the_cli_give_the_same_poses_for_the_same_partial_settings(setup, tested, tmp_path):
+    """``infer={"score_threshold": 0.05}`` keeps the stored top_k 3 and max_per_class 1 (one box per class:
+    2), and ``refine="rgb"`` is the stored refinement in mode rgb (rescored), through either door."""
+    _, _, images = setup
+    detector = ssd6d.load_detector(tested, infer={"score_threshold": 0.05}, threads=1)
+    config = detector.detector.decoder.config
+    assert (config.score_threshold, config.top_k, config.max_per_class, config.top_views) == (0.05, 3, 1, 3)
+    poses = detector(images / "000003.png", refine="rgb")
+    cli = [e for e in read_results_csv(run(setup, tmp_path, f"checkpoint={tested}", "infer.score_threshold=0.05",
+                                           "refine=rgb", "threads=1", "overlays=false")) if e.im_id == 3]
+    assert len(poses) == len(cli) == 2
+    assert [p.obj_id for p in poses] == [e.obj_id for e in cli]
+    np.testing.assert_allclose([p.score for p in poses], [e.score for e in cli], rtol=1e-5)
+    np.testing.assert_allclose(np.stack([p.t for p in poses]), np.stack([e.t for e in cli]), atol=1e-5)
+    np.testing.assert_allclose(np.stack([p.R for p in poses]), np.stack([e.R for e in cli]), atol=1e-5)
+    # rescored, as stored: the scores are the network's times the verification's, below the unrefined ones
+    plain = detector(images / "000003.png", refine="none")
+    assert all(p.score < q.score for p, q in zip(sorted(poses, key=lambda p: p.obj_id),
+                                                 sorted(plain, key=lambda p: p.obj_id)))
+    assert detector.refine.mode == "none" and detector.refine.rescore  # the stored default of each call
+
+
+def test_a_mode_or_a_partial_mapping_starts_from_the_stored_refinement(setup, tested):
+    detector = ssd6d.load_detector(tested, refine={"rgb": {"n_rounds": 5}})
+    assert (detector.refine.mode, detector.refine.rescore, detector.refine.rgb) == (
+        "none", True, RgbRefineConfig(n_rounds=5, n_iters=2))
+    assert ssd6d.load_detector(tested, refine="rgbd").refine.templates.view_level == 1
+    untested = ssd6d.load_detector(setup[1], infer={"top_k": 2})  # nothing stored: the library defaults
+    assert untested.detector.decoder.config == DecoderConfig(top_k=2) and untested.refine == RefineConfig("none")
+
+
+def test_images_with_other_names_get_numbers_no_numeric_name_holds(setup, tmp_path):
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for name in ("000001.png", "b.png"):
+        (folder / name).write_bytes((setup[2] / "000003.png").read_bytes())
+    csv = run(setup, tmp_path / "out", f"input={folder}", "infer.score_threshold=0.0", "infer.top_k=1",
+              "overlays=false")
+    assert sorted(e.im_id for e in read_results_csv(csv)) == [1, 2]
+    assert (tmp_path / "out" / "image_ids.csv").read_text() == "im_id,file\n1,000001.png\n2,b.png\n"
+    names = [Path(n) for n in ("000001.png", "000002.png", "a.png", "b.png", "c.png", "000007.png")]
+    assert image_ids(sorted(names)) == [1, 2, 7, 3, 4, 5]  # a, b, c: their places 3, 4, 5, past 1, 2, 7
+    assert image_ids([Path("x.png"), Path("y.png")]) == [0, 1]
+
+
+def test_a_camera_json_value_that_is_not_a_number_names_the_file_and_the_key(setup, tmp_path):
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps({"fx": "500", "fy": 500.0, "cx": 160.0, "cy": 120.0, "width": 320, "height": 240}))
+    with pytest.raises(ValueError, match=r"camera.json: fx must be a number \(pixels\), got '500'"):
+        run(setup, tmp_path, f"intrinsics={camera}", "overlays=false")
+
+
+def test_an_image_too_small_is_refused_through_both_doors(setup, tmp_path):
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), np.zeros((1, 1, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"tiny.png: the image is 1 x 1 pixels; at least 16 x 16 is needed"):
+        run(setup, tmp_path / "out", f"input={tiny}", "on_error=stop")
+    detector = ssd6d.load_detector(setup[1])
+    for image in (np.zeros((1, 1, 3), np.uint8), np.zeros((0, 0, 3), np.uint8)):
+        with pytest.raises(ValueError, match="at least 16 x 16 is needed"):
+            detector(image)
+
+
+def test_the_api_checks_depth_and_k_as_the_cli_does(setup):
+    detector = ssd6d.load_detector(setup[1])
+    image = np.zeros((240, 320, 3), np.uint8)
+    for depth, message in ((np.full((120, 160), 0.8), "depth is 160 x 120, the image 320 x 240"),
+                           (np.full((320, 240), 0.8), "depth is 240 x 320, the image 320 x 240"),
+                           (np.full((240, 320), 800.0), "median depth is 800, more than 20 m: millimetres")):
+        with pytest.raises(ValueError, match=message):
+            detector(image, refine="rgbd", depth=depth)
+    with pytest.raises(ValueError, match="fx = 500, fy = -500 must be positive"):
+        detector(image, K=np.diag([500.0, -500.0, 1.0]))
+    with pytest.raises(ValueError, match="K must be a .3, 3. matrix of numbers"):
+        detector(image, K=[["500", "a", "b"], [0, 500, 120], [0, 0, 1]])
+
+
+def test_threads_are_set_through_both_doors(setup, tmp_path, capsys):
+    run(setup, tmp_path, "threads=2", "overlays=false")
+    assert torch.get_num_threads() == 2 and "; 2 CPU thread(s)" in capsys.readouterr().out
+    assert ssd6d.load_detector(setup[1], threads=1).threads == torch.get_num_threads() == 1
+    with pytest.raises(ValueError, match="threads must be a positive integer or null"):
+        run(setup, tmp_path, "threads=0")
+
+
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(setup, tmp_path, monkeypatch):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    access = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode: Path(path) != locked and access(path, mode))
+    with pytest.raises(ValueError, match=r"out_dir=.*locked: the output folder is not writable"):
+        run(setup, locked)
+    assert not any(locked.iterdir())
+
+
+def test_the_command_line_names_an_output_folder_it_cannot_make_without_a_traceback(setup, tmp_path):
+    (tmp_path / "a_file").write_text("")
+    _, checkpoint, images = setup
+    result = subprocess.run([sys.executable, "-m", "ssd6d.detect", f"checkpoint={checkpoint}", f"input={images}",
+                             f"out_dir={tmp_path / 'a_file' / 'run'}"], capture_output=True, text=True, timeout=300,
+                            check=False)
+    assert result.returncode == 1
+    assert "a_file/run: cannot create the output folder (Not a directory)" in result.stderr
+    assert "Traceback" not in result.stderr and "handler" not in result.stderr

@@ -13,10 +13,10 @@ from torchvision.ops import box_iou
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import load_models, read_results_csv
-from ssd6d.detect import detect, intrinsics_for, starting_from, typed_keys
+from ssd6d.detect import detect, intrinsics_for, typed_keys, typed_settings
 from ssd6d.model import checkpoint as ckpt
 from ssd6d.model.checkpoint import build_ssd6d, export_checkpoint, read_checkpoint, save_checkpoint
-from ssd6d.pipeline import build_detector, detect_image
+from ssd6d.pipeline import build_detector, detect_image, starting_decoder, starting_refine
 
 OBJ_IDS = [1, 5, 8]  # ape, can, driller
 LMO_K = [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]]  # 640 x 480
@@ -160,17 +160,24 @@ def test_typed_keys_name_what_the_command_line_set():
 
 
 def test_stored_settings_fill_what_was_not_typed():
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("detect", overrides=["checkpoint=x", "input=y", "refine=none", "infer.top_k=5"])
-    stored = {"score_threshold": 0.1, "top_k": 20}  # an older checkpoint: no max_per_class stored
-    infer = starting_from(stored, cfg.infer, "infer", {"infer.top_k", "refine"})
-    assert (infer["score_threshold"], infer["top_k"], infer["max_per_class"]) == (0.1, 5, None)
-    stored = {"mode": "rgb", "rescore": True, "rgb": {"n_rounds": 8, "prior_sigma": [0.3] * 6}}
-    refine = starting_from(stored, cfg.refine, "refine", {"refine", "infer.top_k"})  # refine=none typed
-    assert (refine["mode"], refine["rescore"], refine["rgb"]["prior_sigma"]) == ("none", True, [0.3] * 6)
-    assert starting_from(stored, cfg.refine, "refine", {"infer.top_k"})["mode"] == "rgb"
-    refine = starting_from(stored, cfg.refine, "refine", {"refine.rgb.n_rounds"})
-    assert refine["rgb"]["n_rounds"] == cfg.refine.rgb.n_rounds == 8 and refine["rgb"]["n_iters"] == 4
+    def typed(*overrides):
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = compose("detect", overrides=["checkpoint=x", "input=y", *overrides])
+        keys = typed_keys(overrides)
+        return typed_settings(cfg.infer, "infer", keys), typed_settings(cfg.refine, "refine", keys)
+
+    stored = {"decoder": {"score_threshold": 0.1, "top_k": 20},  # an older checkpoint: no max_per_class stored
+              "refine": {"mode": "rgb", "rescore": True, "rgb": {"n_rounds": 8, "prior_sigma": [0.3] * 6}}}
+    infer, refine = typed("refine=none", "infer.top_k=5")
+    assert (infer, refine) == ({"top_k": 5}, {"mode": "none"})
+    decoder = starting_decoder(stored, infer)
+    assert (decoder.score_threshold, decoder.top_k, decoder.max_per_class) == (0.1, 5, None)
+    refinement = starting_refine(stored, refine)
+    assert (refinement.mode, refinement.rescore, refinement.rgb.prior_sigma) == ("none", True, (0.3,) * 6)
+    assert starting_refine(stored, typed("infer.top_k=5")[1]).mode == "rgb"
+    refinement = starting_refine(stored, typed("refine.rgb.n_rounds=2")[1])
+    assert (refinement.mode, refinement.rgb.n_rounds, refinement.rgb.n_iters) == ("rgb", 2, 4)
+    assert refinement.rgb.prior_sigma == (0.3,) * 6
 
 
 def test_a_checkpoint_detects_with_its_stored_settings_unless_told_otherwise(setup, tmp_path):
