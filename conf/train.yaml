@@ -17,8 +17,8 @@ defaults:
 
 seed: 0
 device: auto          # auto = the GPU when there is one; cpu, cuda, cuda:1, ...
-torch_threads: null   # intra-op CPU threads of the training process (null = torch's default); on a small
-                      # CPU shared with loader workers, 1 avoids threads waiting on a busy core
+torch_threads: null   # intra-op CPU threads of the training process (null = the cores not busy at start); on a
+                      # small CPU shared with loader workers, 1 avoids threads waiting on a busy core
 resume: null          # a run directory (its checkpoints/last.pt) or a checkpoint file; optim and train
                       # settings may change (printed), model, labels and data settings must match
 test: null            # after training, detect (the infer group) + refine (the refine group) + evaluate a BOP

@@ -99,8 +99,8 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         raise ValueError("data.root is not set: give the folder of the BOP dataset whose models are rendered, "
                          "data.root=/path/to/bop/<dataset> (with models/models_info.json and the models' .ply)")
     inference = inference_settings(cfg)  # checks the infer and refine groups before training
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
+    from ssd6d.environment import use_threads  # detect's and the API's rule: null = the cores not busy
+    use_threads(cfg.torch_threads)
     context = setup_distributed(cfg.device)
     try:
         data = instantiate(cfg.data, _convert_="all")  # checks the root and object ids before loading meshes
