@@ -91,11 +91,6 @@ class PoseDetector:
                                          detections.best_R, detections.best_t)]
 
 
-def as_rgb_uint8(image) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of what ``PoseDetector`` takes as an image (``ssd6d.inputs.checked_image``)."""
-    return checked_image(image)
-
-
 def load_detector(checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping | None = None,
                   refine: RefineConfig | Mapping | str | None = None, device: str = "cpu",
                   dataset_root=None, threads: int | None = None) -> PoseDetector:

@@ -69,8 +69,15 @@ def image_paths(path: Path) -> list[Path]:
 
 def image_ids(paths: list[Path]) -> list[int]:
     """One distinct ``im_id`` per image of ``paths`` (sorted): a numeric name's number; any other name its
-    index in ``paths``, moved up past the numbers already held, so that two images never share one."""
-    held = {int(p.stem) for p in paths if p.stem.isdigit()}
+    index in ``paths``, moved up past the numbers already held, so that two images never share one. Two
+    numeric names of one number (``1.png``, ``0001.png``) are a ValueError naming both."""
+    numbered = {}
+    for path in (p for p in paths if p.stem.isdigit()):
+        if int(path.stem) in numbered:
+            raise ValueError(f"{numbered[int(path.stem)].name} and {path.name} are both image {int(path.stem)}; "
+                             "rename one (results.csv tells images apart by their number)")
+        numbered[int(path.stem)] = path
+    held = set(numbered)
     ids, last = [], -1
     for index, path in enumerate(paths):
         if path.stem.isdigit():
@@ -159,6 +166,8 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
     out_dir = check_writable_folder(to_absolute_path(cfg.out_dir))  # before any work: none of it is lost
     threads = use_threads(cfg.threads)
+    paths = image_paths(Path(to_absolute_path(cfg.input)))
+    ids = image_ids(paths)
     checkpoint = resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path("."))
     infer, refine, source = run_settings(cfg, checkpoint, typed)
     refine = RefineConfig.of(refine)
@@ -178,8 +187,6 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     intrinsics = partial(intrinsics_for, K=K, size=tuple(size), source=source, scale=not cfg.intrinsics)
     templates = refine_templates(models, refine)
 
-    paths = image_paths(Path(to_absolute_path(cfg.input)))
-    ids = image_ids(paths)
     write_image_ids(out_dir / "image_ids.csv", paths, ids)
     renderer, estimates, boxes, failed = None, [], [], []
     try:

@@ -14,6 +14,7 @@ from ssd6d.assets import LMO_FRAMES_ROOT
 from ssd6d.data.bop import PoseEstimate, load_frames, write_results_csv
 from ssd6d.eval.pose import add
 from ssd6d.infer import DecoderConfig
+from ssd6d.inputs import checked_image
 from ssd6d.pipeline import detect_image
 
 INFER = {"score_threshold": 0.3}  # the README's example: the rest as the checkpoint stores it
@@ -32,7 +33,7 @@ def frames():
 def test_poses_match_the_pipeline_and_find_objects(detector, frames):
     frame = frames[0]
     poses = detector(frame.rgb_path, frame.K, refine="none")
-    rgb = np.asarray(ssd6d.api.as_rgb_uint8(frame.rgb_path))
+    rgb = checked_image(frame.rgb_path)  # as every door reads an image
     reference = detect_image(detector.detector, rgb, frame.K)
     assert len(poses) == len(reference) > 0
     assert [p.obj_id for p in poses] == reference.obj_ids.tolist()

@@ -267,6 +267,8 @@ def test_images_with_other_names_get_numbers_no_numeric_name_holds(setup, tmp_pa
     names = [Path(n) for n in ("000001.png", "000002.png", "a.png", "b.png", "c.png", "000007.png")]
     assert image_ids(sorted(names)) == [1, 2, 7, 3, 4, 5]  # a, b, c: their places 3, 4, 5, past 1, 2, 7
     assert image_ids([Path("x.png"), Path("y.png")]) == [0, 1]
+    with pytest.raises(ValueError, match="0001.png and 1.png are both image 1; rename one"):
+        image_ids([Path("0001.png"), Path("1.png")])
 
 
 def test_a_camera_json_value_that_is_not_a_number_names_the_file_and_the_key(setup, tmp_path):
