@@ -38,7 +38,7 @@ from ssd6d.data.bop import write_detections_json, write_results_csv
 from ssd6d.environment import use_threads
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.inputs import check_writable_folder, checked_depth, checked_image
-from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_png, write_atomic, write_png
+from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_metres, write_atomic, write_png
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d.pipeline import (
     build_detector,
@@ -103,7 +103,7 @@ def write_image_ids(path: Path, paths: list[Path], ids: list[int]) -> None:
 def read_depth(path: Path, depth_scale: float, size: tuple[int, int]) -> torch.Tensor:
     """(H, W) metres from a BOP depth PNG (value * depth_scale = mm), checked as every door checks depth
     (``ssd6d.inputs.checked_depth``); ValueError naming the file when unreadable, mis-sized or implausible."""
-    return checked_depth(read_depth_png(path).astype(np.float64) * depth_scale / 1000.0, size, str(path))
+    return checked_depth(read_depth_metres(path, depth_scale), size, str(path))
 
 
 def detection_summary(detections, meta: dict, shown: int = 5) -> str:

@@ -3,7 +3,8 @@
 Every output (checkpoints, caches, result CSVs, datasets, pictures) is written to a temporary name in
 its folder and renamed when complete, so a reader sees the old file or the whole new one, never a part.
 Readers raise ``ValueError`` naming the file and what was expected. Images are (H, W, 3) uint8 RGB here;
-depth PNG values are returned raw (the caller knows the depth scale). Units: BOP camera.json is pixels.
+``read_depth_png`` returns a depth PNG's raw values, ``read_depth_metres`` converts them with BOP's depth scale
+(value * depth_scale = millimetres), the one place a depth image becomes metres. Units: BOP camera.json is pixels.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import cv2
 import numpy as np
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+MM_PER_M = 1000.0  # BOP files are in millimetres, the code in metres
 
 
 @contextmanager
@@ -71,6 +73,11 @@ def read_depth_png(path: str | Path) -> np.ndarray:
     if depth is None or depth.ndim != 2:
         raise ValueError(f"{path}: expected a single-channel depth PNG")
     return depth
+
+
+def read_depth_metres(path: str | Path, depth_scale: float, dtype: type = np.float64) -> np.ndarray:
+    """(H, W) ``dtype`` metres of a BOP depth PNG (value * ``depth_scale`` = mm; 0 = no measurement)."""
+    return read_depth_png(path).astype(dtype) * (depth_scale / MM_PER_M)
 
 
 def read_camera_json(path: str | Path) -> tuple[np.ndarray, int, int]:

@@ -54,7 +54,8 @@ class NearestViewInplane(NamedTuple):
 
 def check_rotation(R: Tensor, atol: float = 1e-3, name: str = "R") -> Tensor:
     """Raise ValueError unless ``R`` (..., 3, 3) is a finite rotation: ``R^T R = I`` within ``atol``
-    (max abs entry) and ``det R = +1`` within ``atol``. Returns ``R`` unchanged."""
+    (max abs entry) and ``det R = +1`` within ``atol``. Returns ``R`` unchanged. The one rotation check: BOP's
+    results CSV (``ssd6d.data.bop.results``) and the refiners' inputs call it too."""
     if R.shape[-2:] != (3, 3):
         raise ValueError(f"{name} must have shape (..., 3, 3), got {tuple(R.shape)}")
     if not torch.isfinite(R).all():
@@ -63,14 +64,15 @@ def check_rotation(R: Tensor, atol: float = 1e-3, name: str = "R") -> Tensor:
         return R
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     ortho_error = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2))
-    det_error = (torch.linalg.det(R) - 1.0).abs()
-    bad = (ortho_error > atol) | (det_error > atol)
+    det = torch.linalg.det(R)
+    bad = (ortho_error > atol) | ((det - 1.0).abs() > atol)
     if bad.any():
         index = tuple(i.item() for i in bad.nonzero()[0])
-        raise ValueError(
-            f"{name}{list(index)} is not a rotation: max |R^T R - I| = {ortho_error[index].item():.3g}, "
-            f"det = {torch.linalg.det(R)[index].item():.6g} (expected orthonormal within {atol}, det +1)"
-        )
+        where = f"{name}{list(index)}" if index else name
+        kind = f"max |R^T R - I| = {ortho_error[index].item():.3g}, det = {det[index].item():.6g}"
+        if det[index] < 0:
+            kind = f"a reflection (det < 0): {kind}"
+        raise ValueError(f"{where} is not a rotation matrix: {kind} (expected orthonormal within {atol}, det +1)")
     return R
 
 

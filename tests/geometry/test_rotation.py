@@ -130,7 +130,7 @@ def test_check_rotation_rejects_non_rotations():
     check_rotation(R)
     scaled = R.clone()
     scaled[2] *= 1.1
-    with pytest.raises(ValueError, match=r"R\[2\] is not a rotation: max \|R\^T R - I\| = 0.21"):
+    with pytest.raises(ValueError, match=r"R\[2\] is not a rotation matrix: max \|R\^T R - I\| = 0.21"):
         check_rotation(scaled)
     reflected = R.clone()
     reflected[1, 0, 0] = -1
