@@ -42,6 +42,7 @@ from torch import Tensor
 from ssd6d.data.dataset import PoseLabeler, check_box_kind
 from ssd6d.data.synth import check_clustering, check_counts_and_distances
 from ssd6d.data.textures import procedural_textures, random_shape_alphas
+from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
 from ssd6d.render.view_bank import ViewBank
 
@@ -90,23 +91,6 @@ class CompositionConfig:
             raise ValueError(f"distractor_size must be (min, max) with 0 < min <= max, got {self.distractor_size}")
         if self.image_size < 8:
             raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
-
-
-def boxes_of_masks(masks: Tensor) -> Tensor:
-    """Tight xyxy boxes (..., 4) of boolean masks (..., H, W); pixel edges (x2 = last column + 1).
-    Empty masks give (0, 0, 0, 0)."""
-    H, W = masks.shape[-2:]
-    cols, rows = masks.any(-2), masks.any(-1)  # (..., W), (..., H)
-
-    def first_last(hit: Tensor, n: int) -> tuple[Tensor, Tensor]:
-        first = hit.float().argmax(-1)
-        last = n - 1 - hit.flip(-1).float().argmax(-1)
-        empty = ~hit.any(-1)
-        return first.masked_fill(empty, 0), (last + 1).masked_fill(empty, 0)
-
-    x1, x2 = first_last(cols, W)
-    y1, y2 = first_last(rows, H)
-    return torch.stack([x1, y1, x2, y2], -1).float()
 
 
 def bank_pyramid(bank: ViewBank, min_size: int = 16) -> list[tuple[Tensor, Tensor]]:
@@ -333,7 +317,8 @@ class SceneComposer:
         position = torch.full((B, T), -1, dtype=torch.long)
         position[is_object] = torch.arange(len(flat))
         instance = flat[position[keep]]  # the kept instances, image by image, nearest first
-        boxes = boxes_of_masks(alpha > 0.5 if cfg.box == "whole" else visible).cpu()[keep]
+        # a kept instance with no pixel over alpha 0.5 gets (0, 0, 0, 0): no area, so no default box matches it
+        boxes = boxes_of_masks(alpha > 0.5 if cfg.box == "whole" else visible).cpu()[keep].nan_to_num(0.0)
         ground_truth = self._ground_truth(pose, instance, keep.nonzero()[:, 0], boxes, fraction[keep], B)
         return images.clamp(0, 1), ground_truth
 

@@ -37,7 +37,6 @@ from ssd6d.geometry.rotation import nearest_rotation, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetric_view_mask, symmetry_rotations
 from ssd6d.geometry.views import ViewConfig
 
-
 BOX_KINDS = ("whole", "visible")
 
 
@@ -72,7 +71,8 @@ class PoseLabeler:
         self.view_config = views
         self.views = views.views().double()
         self.inplanes = views.inplanes().double()
-        self.sym_rotations = {obj_id: object_symmetry_rotations(m) for obj_id, m in models.items()}
+        self.sym_rotations = {obj_id: symmetry_rotations(m.symmetries_discrete, m.symmetries_continuous)
+                              for obj_id, m in models.items()}
 
     @property
     def num_classes(self) -> int:
@@ -123,14 +123,6 @@ class PoseLabeler:
             label = assign_view_inplane(R[rows], self.views, self.inplanes, self.sym_rotations[int(obj_id)])
             views[rows], inplanes[rows] = label.view_idx, label.inplane_idx
         return views, inplanes
-
-
-def object_symmetry_rotations(model: ObjectModel) -> torch.Tensor:
-    """(S, 3, 3) symmetry rotations of a model, identity first (see geometry.symmetry)."""
-    return symmetry_rotations(
-        model.symmetries_discrete.reshape(-1, 16).tolist(),
-        [{"axis": s["axis"].tolist(), "offset": s["offset"].tolist()} for s in model.symmetries_continuous],
-    )
 
 
 def _resize_sample(image: torch.Tensor, K: np.ndarray, image_size: int | None):

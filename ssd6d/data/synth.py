@@ -33,6 +33,7 @@ import trimesh
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
 from ssd6d.data.textures import procedural_textures
+from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.camera import backproject_points, project_points, transform_points
 from ssd6d.geometry.rotation import nearest_view_inplane, ray_rotation, rotation_from_view_inplane
 from ssd6d.geometry.views import ViewConfig
@@ -193,9 +194,12 @@ def distractor_meshes(count: int, size_range: tuple[float, float], seed: int = 0
 
 
 def _box_of_mask(mask: np.ndarray) -> np.ndarray:
-    """Tight xyxy box (pixel edges: x2 = last column + 1) of a boolean (H, W) mask."""
-    ys, xs = np.nonzero(mask)
-    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=np.float64)
+    """Tight xyxy box (4,) float64 of a boolean (H, W) mask (``ssd6d.geometry.boxes.boxes_of_masks``); a kept
+    instance always has pixels, so an empty mask is a bug: ValueError."""
+    box = boxes_of_masks(torch.from_numpy(np.ascontiguousarray(mask))).numpy().astype(np.float64)
+    if np.isnan(box).any():
+        raise ValueError("_box_of_mask: the mask is empty (an instance without pixels has no box)")
+    return box
 
 
 class SceneGenerator:

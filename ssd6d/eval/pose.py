@@ -14,12 +14,11 @@ Estimation", ECCVW 2016 (VSS = visual surface similarity); Kehl et al., ICCV 201
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 import torchvision.ops
 
+from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.camera import transform_points
 from ssd6d.geometry.rotation import geodesic_angle
 
@@ -140,11 +139,9 @@ def _mask_pair(masks_est, masks_gt) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def mask_boxes(masks) -> torch.Tensor:
-    """Tight xyxy boxes around (N, H, W) masks, covering whole pixels (x_max + 1); empty masks give NaN."""
-    masks = _bool_masks(masks, "masks")
-    boxes = torchvision.ops.masks_to_boxes(masks).to(torch.float64) + torch.tensor([0.0, 0.0, 1.0, 1.0])
-    boxes[~masks.flatten(1).any(dim=1)] = math.nan
-    return boxes
+    """Tight xyxy boxes (N, 4) float64 of (N, H, W) or (H, W) masks (array or tensor), by the one mask -> box
+    rule (``ssd6d.geometry.boxes.boxes_of_masks``: covering whole pixels, NaN for an empty mask)."""
+    return boxes_of_masks(_bool_masks(masks, "masks")).to(torch.float64)
 
 
 def pose_iou(masks_est, masks_gt) -> torch.Tensor:

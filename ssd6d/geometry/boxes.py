@@ -9,6 +9,10 @@ Boxes are ``xyxy`` pixels. A box ``g`` is encoded against a default box ``d`` (b
 with variances ``(v_c, v_s) = (0.1, 0.2)`` (SSD's choice: it scales the offsets of typical matches to
 about unit size, so the smooth-L1 loss weighs centre and size alike). ``decode_boxes`` is the exact
 inverse. Both are differentiable. Box IoU is ``torchvision.ops.box_iou``.
+
+``boxes_of_masks`` is the one mask -> box rule: the tight box covering whole pixels (``x2`` = last column
++ 1), NaN for an empty mask (it has no box; a caller that wants another answer, e.g. zeros or an error,
+asks for it explicitly).
 """
 
 from __future__ import annotations
@@ -22,6 +26,26 @@ DEFAULT_VARIANCES = (0.1, 0.2)
 def _check_boxes(name: str, boxes: torch.Tensor) -> None:
     if boxes.shape[-1] != 4:
         raise ValueError(f"{name} must have shape (..., 4), got {tuple(boxes.shape)}")
+
+
+def boxes_of_masks(masks: torch.Tensor) -> torch.Tensor:
+    """Tight xyxy boxes (..., 4) float32 of boolean masks (..., H, W), pixel edges: a mask whose pixels span
+    columns a..b and rows c..d gets (a, c, b + 1, d + 1). An empty mask gets (NaN, NaN, NaN, NaN).
+    Batched (no loop over masks), so it also serves a whole training batch on the device."""
+    if masks.dim() < 2:
+        raise ValueError(f"masks must have shape (..., H, W), got {tuple(masks.shape)}")
+    masks = masks.bool()
+    H, W = masks.shape[-2:]
+
+    def first_and_end(hit: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        first = hit.float().argmax(-1)  # argmax finds the first True
+        end = n - hit.flip(-1).float().argmax(-1)  # one past the last True
+        return first, end
+
+    x1, x2 = first_and_end(masks.any(-2), W)
+    y1, y2 = first_and_end(masks.any(-1), H)
+    boxes = torch.stack([x1, y1, x2, y2], -1).float()
+    return boxes.masked_fill(~masks.flatten(-2).any(-1)[..., None], float("nan"))
 
 
 def encode_boxes(

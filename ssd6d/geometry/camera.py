@@ -10,6 +10,9 @@ from kornia.geometry.camera.perspective import project_points as _kornia_project
 from kornia.geometry.camera.perspective import unproject_points as _kornia_unproject
 from torch import Tensor
 
+MIN_Z = 1e-3  # metres: the nearest depth a projection divides by; keeps pixels finite for points that a bad
+#               pose step pushed behind the camera (the refinement's projections clamp to it)
+
 
 def check_intrinsics(K: Tensor) -> Tensor:
     """Validate intrinsics (3, 3) or (B, 3, 3) and return them as (B, 3, 3) (B = 1 for a single K).

@@ -61,21 +61,27 @@ def symmetry_rotations(
 ) -> Tensor:
     """Rotation parts of an object's symmetries, identity first: (S, 3, 3) float64.
 
+    The one home of an object's symmetry rotations: labels (``ssd6d.data.dataset.PoseLabeler``) and decoding
+    (``ssd6d.infer.detector.object_view_mask``) pass a ``ObjectModel``'s two fields as they are.
+
     Args:
-        symmetries_discrete: BOP ``models_info`` list of 16-float row-major 4x4 transforms (the
-            translation, in any unit, is ignored). Each rotation is snapped to an exact finite order.
-        symmetries_continuous: BOP list of ``{"axis": [3 floats], "offset": [3 floats]}``; at most one,
+        symmetries_discrete: row-major 4x4 transforms, as BOP ``models_info`` lists them (16 floats each) or as
+            an (S, 4, 4) array (``ObjectModel.symmetries_discrete``); the translation, in any unit, is ignored.
+            Each rotation is snapped to an exact finite order.
+        symmetries_continuous: BOP list of ``{"axis": 3 floats, "offset": 3 floats}``; at most one,
             discretised into ``continuous_steps`` turns of 2 pi / continuous_steps.
     Returns:
         (S, 3, 3): every product C_i @ D_j of a continuous step (identity included) and a discrete
         symmetry (identity included), S = steps * (1 + len(discrete)).
     """
     discrete = [torch.eye(3, dtype=torch.float64)[None]]
-    if symmetries_discrete:
-        matrices = torch.tensor(symmetries_discrete, dtype=torch.float64)
+    if symmetries_discrete is not None and len(symmetries_discrete):
+        matrices = torch.as_tensor(symmetries_discrete, dtype=torch.float64)
+        if matrices.shape[1:] == (4, 4):
+            matrices = matrices.reshape(-1, 16)
         if matrices.dim() != 2 or matrices.shape[1] != 16:
             raise ValueError(
-                f"symmetries_discrete must be a list of 16 floats each, got shape {tuple(matrices.shape)}"
+                f"symmetries_discrete must be a list of 16 floats each or (S, 4, 4), got shape {tuple(matrices.shape)}"
             )
         rotations = check_rotation(
             matrices.reshape(-1, 4, 4)[:, :3, :3], atol=1e-3, name="symmetries_discrete"
@@ -88,7 +94,7 @@ def symmetry_rotations(
             raise ValueError(
                 f"at most one continuous symmetry axis is supported, got {len(symmetries_continuous)}"
             )
-        axis = torch.tensor(symmetries_continuous[0]["axis"], dtype=torch.float64)
+        axis = torch.as_tensor(symmetries_continuous[0]["axis"], dtype=torch.float64)
         if axis.shape != (3,) or axis.norm() == 0:
             raise ValueError(f"continuous symmetry axis must be a non-zero 3-vector, got {axis.tolist()}")
         angles = torch.arange(continuous_steps, dtype=torch.float64) * (2 * math.pi / continuous_steps)

@@ -35,11 +35,8 @@ OUTPUT_KEYS = ("cls_logits", "view_logits", "inplane_logits", "box_offsets")
 
 def object_view_mask(model: ObjectModel, views: Tensor) -> Tensor:
     """(V,) bool: the views a symmetric object's canonical poses can take (all views for an asymmetric one)."""
-    if not model.is_symmetric:
-        return torch.ones(len(views), dtype=torch.bool)
-    discrete = model.symmetries_discrete.reshape(-1, 16).tolist() or None
-    continuous = list(model.symmetries_continuous) or None
-    return symmetric_view_mask(views.double(), symmetry_rotations(discrete, continuous))
+    rotations = symmetry_rotations(model.symmetries_discrete, model.symmetries_continuous)
+    return symmetric_view_mask(views.double(), rotations)
 
 
 class PoseDecoder:

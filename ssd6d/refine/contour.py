@@ -21,14 +21,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ssd6d.geometry.camera import transform_points
+from ssd6d.geometry.camera import MIN_Z, transform_points
 from ssd6d.refine.config import RgbRefineConfig
 from ssd6d.refine.edges import EdgeMap, image_edges, search_along_normals
 from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_hypotheses, check_image, reset_failed
 from ssd6d.refine.robust_lm import inlier_rms, robust_lm
 from ssd6d.refine.templates import Templates
-
-MIN_Z = 1e-3  # metres; keeps projections finite for points that a bad step pushed behind the camera
 
 
 def project_model_points(R: Tensor, t: Tensor, X: Tensor, K: Tensor) -> Tensor:

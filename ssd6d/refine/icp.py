@@ -23,7 +23,7 @@ import kornia
 import torch
 from torch import Tensor
 
-from ssd6d.geometry.camera import project_points, transform_points
+from ssd6d.geometry.camera import MIN_Z, project_points, transform_points
 from ssd6d.refine.config import RgbdRefineConfig
 from ssd6d.refine.hypotheses import (
     RefineResult,
@@ -33,10 +33,8 @@ from ssd6d.refine.hypotheses import (
     check_hypotheses,
     reset_failed,
 )
+from ssd6d.refine.robust_lm import RIDGE
 from ssd6d.refine.templates import Templates
-
-_MIN_Z = 1e-3  # metres
-_RIDGE = 1e-9  # relative Tikhonov term of the 6x6 systems (see robust_lm)
 
 
 @dataclass
@@ -82,8 +80,8 @@ def depth_surface(
 
 def pixel_index(p: Tensor, K: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
     """Nearest pixel (flat index (N, M)) of camera points p (N, M, 3) and whether it is in the image."""
-    in_front = p[..., 2] > _MIN_Z
-    p = torch.cat([p[..., :2], p[..., 2:].clamp(min=_MIN_Z)], dim=-1)
+    in_front = p[..., 2] > MIN_Z
+    p = torch.cat([p[..., :2], p[..., 2:].clamp(min=MIN_Z)], dim=-1)
     uv = project_points(p, K).round()
     inside = in_front & (uv[..., 0] >= 0) & (uv[..., 0] < width) & (uv[..., 1] >= 0) & (uv[..., 1] < height)
     u = uv[..., 0].clamp(0, width - 1).long()
@@ -98,7 +96,7 @@ def point_to_plane_step(p: Tensor, q: Tensor, n: Tensor, t: Tensor, weight: Tens
     J = torch.cat([torch.linalg.cross(p - t[:, None, :], n, dim=-1), n], dim=-1)  # (N, M, 6)
     A = torch.einsum("nmi,nm,nmj->nij", J, weight, J)
     b = torch.einsum("nmi,nm->ni", J, weight * r)
-    ridge = _RIDGE * A.diagonal(dim1=1, dim2=2).mean(1) + 1e-30
+    ridge = RIDGE * A.diagonal(dim1=1, dim2=2).mean(1) + 1e-30
     return -torch.linalg.solve(A + ridge[:, None, None] * torch.eye(6, dtype=A.dtype), b)
 
 

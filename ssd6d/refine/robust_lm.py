@@ -22,9 +22,10 @@ from torch.func import jacfwd
 
 from ssd6d.refine.hypotheses import apply_pose_update
 
-# Relative Tikhonov term: keeps the 6x6 system solvable when a direction is unobserved (e.g. depth from
-# a contour, or a hypothesis without valid residuals, whose step is then exactly zero).
-_RIDGE = 1e-9
+# Relative Tikhonov term of every 6x6 pose system (these and ssd6d.refine.icp's): keeps it solvable when a
+# direction is unobserved (e.g. depth from a contour, or a hypothesis without valid residuals, whose step is
+# then exactly zero).
+RIDGE = 1e-9
 
 
 def geman_mcclure(squared: Tensor, scale: float) -> Tensor:
@@ -89,7 +90,7 @@ def robust_lm(
         A = torch.einsum("nmi,nm,nmj->nij", J, w, J) + torch.diag_embed(precision)
         b = torch.einsum("nmi,nm->ni", J, w * r) + precision * deviation(R, t)
         diag = A.diagonal(dim1=1, dim2=2)
-        ridge = _RIDGE * diag.mean(1, keepdim=True) + 1e-30
+        ridge = RIDGE * diag.mean(1, keepdim=True) + 1e-30
         system = A + torch.diag_embed(lam[:, None] * diag + ridge)
         delta = -torch.linalg.solve(system, b)
         R_new, t_new = apply_pose_update(R, t, delta)

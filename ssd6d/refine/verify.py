@@ -25,9 +25,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ssd6d.geometry.camera import transform_points
+from ssd6d.geometry.camera import MIN_Z, transform_points
 from ssd6d.refine.config import VerifyConfig
-from ssd6d.refine.contour import MIN_Z, points_in_image, project_model_points
+from ssd6d.refine.contour import points_in_image, project_model_points
 from ssd6d.refine.edges import EdgeMap, image_edges, sample_edge_map
 from ssd6d.refine.hypotheses import check_depth, check_hypotheses, check_image
 from ssd6d.refine.icp import pixel_index, scene_surface

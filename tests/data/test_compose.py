@@ -9,7 +9,7 @@ import torch
 from ssd6d.assets import LMO_DEMO_ROOT
 from ssd6d.data.backgrounds import BackgroundPool, background_tensor
 from ssd6d.data.bop import load_models
-from ssd6d.data.compose import CompositionConfig, SceneComposer, boxes_of_masks, homography_area_scale
+from ssd6d.data.compose import CompositionConfig, SceneComposer, homography_area_scale
 from ssd6d.data.dataset import PoseLabeler
 from ssd6d.geometry.rotation import geodesic_angle, ray_rotation, rotation_from_view_inplane
 from ssd6d.geometry.views import ViewConfig
@@ -190,10 +190,7 @@ def test_composed_ground_truth_is_consistent(composer):
     assert count >= 8
 
 
-def test_boxes_of_masks_and_area_scale_against_hand_values():
-    masks = torch.zeros(2, 6, 8, dtype=torch.bool)
-    masks[0, 1:4, 2:7] = True
-    assert boxes_of_masks(masks).tolist() == [[2.0, 1.0, 7.0, 4.0], [0.0, 0.0, 0.0, 0.0]]
+def test_area_scale_against_hand_values():
     H = torch.tensor([[[2.0, 0.0, 5.0], [0.0, 3.0, 1.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
     assert homography_area_scale(H, torch.tensor([[4.0, 4.0]], dtype=torch.float64)).item() == pytest.approx(6.0)
     # a projective one against a finite-difference Jacobian

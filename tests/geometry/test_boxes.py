@@ -2,8 +2,9 @@ import math
 
 import pytest
 import torch
+import torchvision
 
-from ssd6d.geometry.boxes import decode_boxes, encode_boxes
+from ssd6d.geometry.boxes import boxes_of_masks, decode_boxes, encode_boxes
 
 
 def _random_boxes(n: int, generator: torch.Generator, dtype=torch.float32) -> torch.Tensor:
@@ -55,3 +56,27 @@ def test_bad_input_raises():
         encode_boxes(box.repeat(2, 1), box)
     with pytest.raises(ValueError, match=r"\(\.\.\., 4\)"):
         decode_boxes(torch.zeros(1, 3), box)
+
+
+def test_boxes_of_masks_by_hand_with_nan_for_an_empty_mask():
+    masks = torch.zeros(2, 6, 8, dtype=torch.bool)
+    masks[0, 1:4, 2:7] = True  # rows 1..3, columns 2..6
+    masks[0, 5, 0] = True  # one more pixel: rows 1..5, columns 0..6
+    boxes = boxes_of_masks(masks)
+    assert boxes.dtype == torch.float32 and boxes.shape == (2, 4)
+    assert boxes[0].tolist() == [0.0, 1.0, 7.0, 6.0]  # pixel edges: x2 = last column + 1
+    assert boxes[1].isnan().all()  # the empty mask has no box
+    assert boxes_of_masks(masks[0]).tolist() == [0.0, 1.0, 7.0, 6.0]  # a single (H, W) mask
+
+
+def test_boxes_of_masks_match_torchvision_on_random_masks_with_leading_dims():
+    generator = torch.Generator().manual_seed(0)
+    masks = torch.rand(3, 4, 20, 30, generator=generator) > 0.97
+    masks[1, 2] = False
+    boxes = boxes_of_masks(masks)
+    assert boxes.shape == (3, 4, 4)
+    flat, flat_boxes = masks.flatten(0, 1), boxes.flatten(0, 1)
+    filled = flat.flatten(1).any(1)
+    reference = torchvision.ops.masks_to_boxes(flat[filled]) + torch.tensor([0.0, 0.0, 1.0, 1.0])
+    torch.testing.assert_close(flat_boxes[filled], reference)
+    assert flat_boxes[~filled].isnan().all() and (~filled).sum() == 1

@@ -47,6 +47,18 @@ def test_symmetry_rotations_sets():
         symmetry_rotations([[2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]])
 
 
+def test_an_object_models_arrays_give_the_rotations_of_the_bop_lists():
+    """ObjectModel keeps symmetries as (S, 4, 4) arrays and axes as arrays: the same rotations as BOP's lists."""
+    import numpy as np
+
+    flip = [1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1]
+    listed = symmetry_rotations([flip], [{"axis": [0, 0, 1], "offset": [0, 0, 0]}], continuous_steps=4)
+    arrays = symmetry_rotations(np.array(flip, float).reshape(1, 4, 4),
+                                ({"axis": np.array([0.0, 0, 1]), "offset": np.zeros(3)},), continuous_steps=4)
+    assert torch.equal(arrays, listed)
+    assert torch.equal(symmetry_rotations(np.zeros((0, 4, 4)), ()), torch.eye(3, dtype=torch.float64)[None])
+
+
 @pytest.mark.parametrize("obj, residual_deg", [(10, 0.19), (11, 1.53)])
 def test_bop_symmetry_is_snapped_to_an_exact_half_turn(lmo_dir, obj, residual_deg):
     listed, raw, _ = lmo_symmetry(lmo_dir, obj)

@@ -7,7 +7,8 @@ import torch.nn.functional as F
 import trimesh
 
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_results_csv
-from ssd6d.geometry.views import inplane_angles, view_sphere
+from ssd6d.data.dataset import PoseLabeler
+from ssd6d.geometry.views import ViewConfig, inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, Detections, Detector, PoseDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.backbone import build_backbone
@@ -93,6 +94,13 @@ def test_boxes_are_scaled_back_to_the_original_image(detector):
 def test_symmetric_object_gets_a_view_mask(detector):
     masks = detector.decoder.view_masks
     assert masks[0].all() and 0 < masks[1].sum() < len(VIEWS)
+
+
+def test_the_decoders_view_masks_are_the_labelers(objects, detector):
+    """Decoding and labelling take an object's symmetries from one place: the same (C, V) view masks."""
+    labeler = PoseLabeler(objects, ViewConfig(level=1, inplane_min_deg=-10, inplane_max_deg=10, inplane_step_deg=10))
+    assert torch.equal(labeler.views, VIEWS.double())
+    assert torch.equal(labeler.view_masks(), detector.decoder.view_masks)
 
 
 def test_pose_estimates_round_trip_through_bop_csv(detector, tmp_path):
