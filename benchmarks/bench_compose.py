@@ -21,7 +21,7 @@ from ssd6d.assets import LMO_DEMO_ROOT
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.augment import PhotometricAugment
 from ssd6d.loss import SSD6DLoss
-from ssd6d.model.checkpoint import build_ssd6d
+from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import Trainer, TrainSettings

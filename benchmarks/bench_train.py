@@ -41,7 +41,7 @@ def measure(backbone: str, batch: int, steps: int, device: str, threads: int | N
 
     from ssd6d.data.augment import PhotometricAugment
     from ssd6d.loss import SSD6DLoss
-    from ssd6d.model.checkpoint import build_ssd6d
+    from ssd6d.model.ssd6d import build_ssd6d
     from ssd6d.training.batches import CollateWithTargets
     from ssd6d.training.distributed import DistributedContext
     from ssd6d.training.loop import Trainer, TrainSettings

@@ -33,13 +33,8 @@ from ssd6d.infer import DecoderConfig, Detector
 from ssd6d.infer.detections import Detections, select
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.io import write_png
-from ssd6d.model.checkpoint import (
-    checkpoint_object_names,
-    model_from_checkpoint,
-    models_for_checkpoint,
-    read_checkpoint,
-    resolve_checkpoint,
-)
+from ssd6d.model.checkpoint import model_from_checkpoint, read_checkpoint, resolve_checkpoint
+from ssd6d.model.objects import checkpoint_object_names, models_for_checkpoint
 from ssd6d.refine import RefineConfig, Templates, refine_and_select
 from ssd6d.training.distributed import resolve_device
 

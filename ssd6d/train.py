@@ -34,7 +34,7 @@ import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
 from ssd6d.configs import CONF_DIR
 from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
-from ssd6d.model.checkpoint import object_entries
+from ssd6d.model.objects import object_entries
 from ssd6d.pipeline import test_checkpoint
 from ssd6d.refine import RefineConfig
 from ssd6d.training.batches import CollateWithTargets, validation_loader

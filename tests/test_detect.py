@@ -20,7 +20,8 @@ from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_models
 from ssd6d.detect import detect, image_ids, typed_keys
 from ssd6d.infer import DecoderConfig
-from ssd6d.model.checkpoint import build_ssd6d, save_checkpoint
+from ssd6d.model.checkpoint import save_checkpoint
+from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.refine import RefineConfig, RgbRefineConfig
 
 OBJ_IDS = [2, 4]

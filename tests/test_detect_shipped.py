@@ -15,7 +15,9 @@ from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import load_models, read_results_csv
 from ssd6d.detect import detect, intrinsics_for, typed_keys, typed_settings
 from ssd6d.model import checkpoint as ckpt
-from ssd6d.model.checkpoint import build_ssd6d, export_checkpoint, read_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
+from ssd6d.model.export import export_checkpoint
+from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.pipeline import build_detector, detect_image, starting_decoder, starting_refine
 
 OBJ_IDS = [1, 5, 8]  # ape, can, driller

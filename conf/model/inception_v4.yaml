@@ -1,5 +1,5 @@
 # SSD-6D's network: InceptionV4 at 299 x 299, six maps 71, 35, 17, 9, 5, 3.
-_target_: ssd6d.model.checkpoint.build_ssd6d
+_target_: ssd6d.model.ssd6d.build_ssd6d
 backbone: inception_v4
 image_size: 299
 pretrained: false        # true = timm's ImageNet weights (download), or a path to a timm state dict

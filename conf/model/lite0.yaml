@@ -3,7 +3,7 @@
 # 20, 10, 5, 3, 2, 1 at 160 with 40, 112, 320, 256, 128, 128 channels; inputs normalised with the weights'
 # own mean = std = 0.5. Frozen except the last two of its seven stages (192 and 320 channels, stride 32):
 # the pretrained low-level features stay, the deepest ones adapt to the renders.
-_target_: ssd6d.model.checkpoint.build_ssd6d
+_target_: ssd6d.model.ssd6d.build_ssd6d
 backbone: efficientnet_lite0   # or efficientnet_lite1, efficientnet_lite2 (same weights packages)
 image_size: 160
 pretrained: true         # the packaged ImageNet weights; false = random init, or a path to a timm state dict

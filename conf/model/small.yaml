@@ -1,5 +1,5 @@
 # A small timm backbone (MobileNetV3-Small, ~1 M parameters) with six maps: trains on a CPU.
-_target_: ssd6d.model.checkpoint.build_ssd6d
+_target_: ssd6d.model.ssd6d.build_ssd6d
 backbone: mobilenetv3_small_100    # or resnet18
 image_size: 160
 pretrained: false        # true = timm's ImageNet weights (download), or a path to a timm state dict

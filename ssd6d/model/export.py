@@ -1,5 +1,5 @@
 """``python -m ssd6d.model.export <in.pt> <out.pt> [--fp16] [--dataset-root ROOT] [--max-faces N]``: a
-checkpoint for shipping (``ssd6d.model.checkpoint.export_checkpoint``): no optimizer or scheduler state,
+checkpoint for shipping (``export_checkpoint``): no optimizer or scheduler state,
 float16 weights with ``--fp16`` (read back as float32), meta and the object models kept, or added from
 ``--dataset-root`` (default: the checkpoint's training dataset) when the input has none. Prints the size."""
 
@@ -7,10 +7,45 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from pathlib import Path
 
-from ssd6d.model.checkpoint import DEFAULT_MAX_FACES, checkpoint_sizes, export_checkpoint, read_checkpoint
+import torch
+
+from ssd6d.model.checkpoint import VERSION, checkpoint_sizes, read_checkpoint, write_payload
+from ssd6d.model.objects import DEFAULT_MAX_FACES, decimated_entry, models_for_checkpoint, object_entries
 
 MB = 1e6
+
+
+def export_checkpoint(
+    source: str | Path,
+    target: str | Path,
+    fp16: bool = False,
+    dataset_root: str | Path | None = None,
+    models_subdir: str = "models",
+    max_faces: int | None = DEFAULT_MAX_FACES,
+) -> Path:
+    """Write a shipping copy of checkpoint ``source`` to ``target``: weights (floating ones cast to float16
+    with ``fp16``), model_config, meta, step, extra and the objects; no optimizer or scheduler state. A source
+    without objects gets them from ``dataset_root`` (default: its meta ``dataset_root``); stored meshes over
+    ``max_faces`` faces are decimated. Raises ValueError when a weight does not fit float16."""
+    source = Path(source)
+    payload = read_checkpoint(source)
+    objects = payload["objects"]
+    if objects is None:
+        models = models_for_checkpoint(payload, dataset_root, models_subdir, str(source))
+        objects = object_entries(models, payload["meta"]["obj_ids"], max_faces=max_faces)
+    elif max_faces is not None:
+        objects = [decimated_entry(entry, max_faces) for entry in objects]
+    state = payload["state_dict"]
+    if fp16:
+        state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+        overflow = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+        if overflow:
+            raise ValueError(f"{source}: weights {overflow[:5]} do not fit float16 (overflow); "
+                             "export without fp16")
+    return write_payload(target, {**payload, "version": VERSION, "state_dict": state, "objects": objects,
+                           "optimizer": None, "scheduler": None})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

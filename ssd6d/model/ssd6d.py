@@ -19,10 +19,12 @@ instances) and their ``box_labels`` (one (n_i,) tensor of 0-based foreground cla
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from torch import nn
 
-from ssd6d.model.backbone import FreezableBackbone
+from ssd6d.model.backbone import BACKBONES, FreezableBackbone, build_backbone
 from ssd6d.model.box_pose import NUM_MAPS, BoxPoseHead, flat_boxes
 from ssd6d.model.heads import PredictionHeads
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, boxes_per_location, default_boxes, linear_scales
@@ -137,3 +139,36 @@ class SSD6D(nn.Module):
             raise ValueError("this network has no box pose head (box_pose=None): its views come from the SSD heads")
         return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes, labels,
                              lambda crops: self.backbone_maps(crops, NUM_MAPS))
+
+
+def build_ssd6d(
+    backbone: str,
+    num_classes: int,
+    num_views: int,
+    num_inplanes: int,
+    image_size: int,
+    pretrained: bool | str | Path = False,
+    freeze_backbone: bool = False,
+    aspect_ratios: list[list[float]] | None = None,
+    scales: list[float] | None = None,
+    trainable_stages: int = 0,
+    head_channels: int = 0,
+    box_pose: str | None = None,
+    box_pose_crop: int = 96,
+    box_pose_per_class: bool = False,
+) -> SSD6D:
+    """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
+    ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
+    frozen backbone that still train) go to ``build_backbone``; the small timm
+    backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
+    ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop`` and
+    ``box_pose_per_class`` as in ``SSD6D``. Raises ValueError for an input too small for the backbone."""
+    if backbone not in BACKBONES:
+        raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
+    kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}
+    net = build_backbone(
+        backbone, pretrained=pretrained, freeze=freeze_backbone, trainable_stages=trainable_stages, **kwargs
+    )
+    net.feature_sizes(image_size)  # raises when the maps would vanish
+    return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
+                 box_pose_crop, box_pose_per_class)

@@ -92,7 +92,8 @@ def test_detections_give_one_box_per_pose_estimate_in_the_same_order():
 
 def test_detect_writes_the_network_boxes_next_to_the_results(tmp_path):
     from ssd6d.detect import detect
-    from ssd6d.model.checkpoint import build_ssd6d, save_checkpoint
+    from ssd6d.model.checkpoint import save_checkpoint
+    from ssd6d.model.ssd6d import build_ssd6d
 
     models = {2: object_model_from_mesh(2, trimesh.creation.box(extents=(0.1, 0.06, 0.04)))}
     write_models(tmp_path / "dataset", models)

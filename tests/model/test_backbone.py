@@ -16,7 +16,8 @@ from ssd6d.model.backbone import (
     lite_state_dict,
     lite_weight_file,
 )
-from ssd6d.model.checkpoint import build_ssd6d, complete_model_config, load_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import complete_model_config, load_checkpoint, save_checkpoint
+from ssd6d.model.ssd6d import build_ssd6d
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,7 @@ from ssd6d.infer import DecoderConfig, Detector
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.box_pose import jitter_boxes, square_boxes
-from ssd6d.model.checkpoint import build_ssd6d
-from ssd6d.model.ssd6d import SSD6D
+from ssd6d.model.ssd6d import SSD6D, build_ssd6d
 
 S = 96
 

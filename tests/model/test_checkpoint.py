@@ -13,19 +13,16 @@ from model.tiny_checkpoint import MODEL_CONFIG, tiny_meta
 from ssd6d.assets import LMO_DEMO_ROOT
 from ssd6d.data.bop import load_models
 from ssd6d.model import checkpoint as ckpt
-from ssd6d.model.checkpoint import (
-    build_ssd6d,
+from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint, save_checkpoint, shipped_checkpoints
+from ssd6d.model.objects import (
     checkpoint_models,
     checkpoint_object_names,
     decimate_mesh,
     models_for_checkpoint,
     object_entries,
     object_name,
-    read_checkpoint,
-    resolve_checkpoint,
-    save_checkpoint,
-    shipped_checkpoints,
 )
+from ssd6d.model.ssd6d import build_ssd6d
 
 OBJ_IDS = [1, 11]  # ape, glue (symmetric) of the demo models shipped in the package
 

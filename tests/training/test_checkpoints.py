@@ -5,7 +5,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from ssd6d.model.checkpoint import build_ssd6d, load_checkpoint, read_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.checkpoints import resume_checkpoint_path
 
 MODEL_CONFIG = dict(backbone="mobilenetv3_small_100", num_classes=2, num_views=5, num_inplanes=3, image_size=64,

@@ -9,7 +9,8 @@ from torch import nn
 
 from ssd6d.data.augment import PhotometricAugment
 from ssd6d.loss import SSD6DLoss
-from ssd6d.model.checkpoint import build_ssd6d, read_checkpoint
+from ssd6d.model.checkpoint import read_checkpoint
+from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader, validation_loader
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import NonFiniteLossError, Trainer, TrainSettings

@@ -9,7 +9,7 @@ from ssd6d.data.dataset import PoseLabeler, SyntheticSceneDataset
 from ssd6d.data.synth import SceneConfig, SceneGenerator
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.loss import SSD6DLoss
-from ssd6d.model.checkpoint import build_ssd6d
+from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.batches import CollateWithTargets, LoaderBatches, training_loader
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import Trainer, TrainSettings
