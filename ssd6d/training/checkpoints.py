@@ -8,7 +8,7 @@ files written before it existed lack it).
 A resumed run must keep what the trained heads mean: the architecture (``model_config``), the meta (object
 ids, view sphere, in-plane bins, image size, intrinsics), the objects' meshes and the data settings, and
 it must have steps left to train (``check_resumable``). How it trains may change: optimiser, schedule,
-``train.steps``, loss weights, augmentation (``ssd6d.training.loop``).
+``train.steps``, loss weights, augmentation (``ssd6d.training.resume``).
 """
 
 from __future__ import annotations

@@ -4,12 +4,8 @@
 continue at step k + 1, a DataLoader at batch k of its epochs). Every global generator the steps draw from
 (torch's CPU and CUDA ones: augmentation, box jitter, dropout; numpy's and python's) is seeded before each step
 from (seed, rank, step) (``seed_step_generators``), so a resumed run equals an unbroken one bit for bit with no
-generator state to keep in the checkpoint, on every rank. Resuming keeps the weights,
-the optimiser's state (Adam's moments and step counts) and the best score, and applies what is configured
-now: the optimiser's hyperparameters (lr, weight decay, ...) and the schedule, replayed from step 0 to k,
-so the lr at step k is the configured schedule's. Every changed setting is printed (``resume: optimizer lr
-0.001 -> 0.0005``); a changed ``monitor`` starts the best score over. What must not change (architecture,
-labels, data; steps left to train) is checked by ``ssd6d.training.checkpoints.check_resumable``.
+generator state to keep in the checkpoint, on every rank. What resuming restores and what the configuration
+decides: ``ssd6d.training.resume``; what must not change: ``ssd6d.training.checkpoints.check_resumable``.
 Every ``log_every`` steps the loss terms (averaged over ranks) and the learning rate go to TensorBoard;
 every ``val_every`` steps and at the end rank 0 validates (``ssd6d.training.validation``) and keeps the
 best checkpoint by ``monitor``; ``last.pt`` is written every ``checkpoint_every`` steps and at the end,
@@ -24,9 +20,7 @@ from __future__ import annotations
 import math
 import os
 import random
-import re
 import time
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +34,7 @@ from tqdm import tqdm
 from ssd6d.model.box_pose import TRAINING_JITTER
 from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
 from ssd6d.training.batches import TrainingBatch, instance_pose_targets
-from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST, PREVIOUS, check_resumable, setting_changes
+from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST, PREVIOUS, check_resumable
 from ssd6d.training.distributed import (
     DistributedContext,
     any_rank,
@@ -48,24 +42,15 @@ from ssd6d.training.distributed import (
     broadcast_from_main,
     unwrap_model,
 )
+from ssd6d.training.resume import (
+    Resumable,
+    replay_schedule,
+    restore_best,
+    restore_optimizer_state,
+    resume_advice,
+)
 from ssd6d.training.run_logger import RunLogger
 from ssd6d.training.validation import validate
-
-# (path, step) of a checkpoint to resume from
-Resumable = tuple[Path, int]
-# torch warns when a schedule steps before the optimiser; replaying one on resume does so on purpose
-_SCHEDULE_BEFORE_OPTIMIZER = re.escape("Detected call of `lr_scheduler.step()` before `optimizer.step()`")
-# scheduler state_dict entries that are not settings: the position, and the lrs the optimiser gives
-_SCHEDULE_STATE_KEYS = {"last_epoch", "base_lrs", "verbose"}
-
-
-def resume_advice(resumable: Resumable | None) -> str:
-    if resumable is None:
-        return ("no checkpoint holds weights from before the divergence: start over with a lower "
-                "optim.optimizer.lr or check the data")
-    path, step = resumable
-    return (f"the newest checkpoint to resume from is {path} (step {step}): resume={path} with a lower "
-            "optim.optimizer.lr, or check the data")
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -173,49 +158,16 @@ class Trainer:
         check_resumable(payload, path, self.model_config, self.meta, self.data_config, self.objects,
                         self.settings.steps)
         unwrap_model(self.model).load_state_dict(payload["state_dict"])
-        changes = self.restore_optimizer_state(payload["optimizer"])
-        changes += self.replay_schedule(payload["scheduler"], payload["step"])
-        changes += self.restore_best(payload["extra"] or {})
+        changes = restore_optimizer_state(self.optimizer, payload["optimizer"])
+        changes += replay_schedule(self.scheduler, payload["scheduler"], payload["step"])
+        self.best, best_changes = restore_best(payload["extra"] or {}, self.settings.monitor,
+                                               self.settings.monitor_mode)
+        changes += best_changes
         self.step = payload["step"]
         self.resumed = (Path(path), self.step)
         if self.context.is_main:
             for change in changes:
                 print(f"resume: {change}")
-
-    def restore_optimizer_state(self, saved: dict | None) -> list[str]:
-        """Load the optimiser's state, keep the configured hyperparameters; returns the changed ones."""
-        configured = [{k: v for k, v in group.items() if k != "params"} for group in self.optimizer.param_groups]
-        if saved is None:
-            return ["the checkpoint has no optimizer state: it starts afresh"]
-        self.optimizer.load_state_dict(saved)  # its param_groups bring the checkpoint's hyperparameters
-        for group, settings in zip(self.optimizer.param_groups, configured):
-            params = group["params"]
-            group.clear()
-            group.update(settings, params=params)
-        return optimizer_changes(saved["param_groups"], configured)
-
-    def replay_schedule(self, saved: dict | None, step: int) -> list[str]:
-        """Step the configured (fresh) schedule to ``step``: the lr a run configured so from the start would
-        have there, whatever the checkpoint's schedule was. Returns what changed."""
-        if self.scheduler is None:
-            return [] if saved is None else ["the checkpoint's scheduler is dropped: the lr stays constant"]
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=_SCHEDULE_BEFORE_OPTIMIZER)
-            for _ in range(step):
-                self.scheduler.step()
-        name = type(self.scheduler).__name__
-        if saved is None:
-            return [f"scheduler {name} added, at step {step} of its schedule"]
-        changes = setting_changes(schedule_settings(saved), schedule_settings(self.scheduler.state_dict()))
-        return [f"scheduler {key} {old!r} -> {new!r}" for key, old, new in changes]
-
-    def restore_best(self, extra: dict) -> list[str]:
-        """The checkpoint's best score, unless it was measured by another ``monitor``: then it starts over."""
-        s = self.settings
-        configured = {"monitor": s.monitor, "monitor_mode": s.monitor_mode}
-        changes = setting_changes({key: extra.get(key, value) for key, value in configured.items()}, configured)
-        self.best = None if changes else extra.get("best")
-        return [f"train.{key} {old!r} -> {new!r}: the best score starts over" for key, old, new in changes]
 
     def save(self, name: str) -> None:
         """Write checkpoint ``name`` of the current step (rank 0); ``last.pt``'s former self becomes
@@ -346,27 +298,3 @@ class Trainer:
         scalars = {f"loss/{name.removeprefix('loss_')}": value for name, value in terms.items()}
         scalars["train/lr"] = self.optimizer.param_groups[0]["lr"]
         self.logger.scalars(scalars, self.step)
-
-
-def schedule_settings(state: dict) -> dict:
-    """A scheduler state_dict's settings (T_max, eta_min, gamma, ...), without its position and private state."""
-    return {k: v for k, v in state.items() if not k.startswith("_") and k not in _SCHEDULE_STATE_KEYS}
-
-
-def base_hyperparameters(group: dict) -> dict:
-    """An optimiser param group's settings, with the lr the run was configured with (a scheduler keeps it
-    as ``initial_lr`` and moves ``lr`` along its schedule)."""
-    settings = {k: v for k, v in group.items() if k not in ("params", "initial_lr")}
-    return dict(settings, lr=group.get("initial_lr", group["lr"]))
-
-
-def optimizer_changes(saved_groups: list[dict], configured_groups: list[dict]) -> list[str]:
-    """``optimizer lr 0.001 -> 0.0005`` for each hyperparameter both sides have that differs."""
-    changes = []
-    for index, (saved, configured) in enumerate(zip(saved_groups, configured_groups)):
-        where = "optimizer" if len(configured_groups) == 1 else f"optimizer group {index}"
-        saved, configured = base_hyperparameters(saved), base_hyperparameters(configured)
-        common = saved.keys() & configured.keys()  # a key only one torch version knows is no change
-        changes += [f"{where} {key} {old!r} -> {new!r}" for key, old, new in
-                    setting_changes({k: saved[k] for k in common}, {k: configured[k] for k in common})]
-    return changes
