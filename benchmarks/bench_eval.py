@@ -19,7 +19,8 @@ import torch
 from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 from scipy.spatial.transform import Rotation
 
-from ssd6d.eval.bop import match_greedy, mspd, mssd, symmetry_transformations, vsd
+from ssd6d.eval.bop import match_greedy
+from ssd6d.eval.bop_errors import mspd, mssd, symmetry_transformations, vsd
 from ssd6d.eval.pose import add, adds
 
 K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])

@@ -32,15 +32,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ssd6d.eval.bop import (
-    MSPD_THRESHOLDS,
-    MSSD_THRESHOLDS,
-    TOOLKIT_RULE,
-    mspd,
-    mssd,
-    symmetry_transformations,
-    valid_gt_mask,
-)
+from ssd6d.eval.bop import MSPD_THRESHOLDS, MSSD_THRESHOLDS, TOOLKIT_RULE, valid_gt_mask
+from ssd6d.eval.bop_errors import mspd, mssd, symmetry_transformations
 from ssd6d.eval.detection import match_detections_to_gt
 from ssd6d.eval.plots import plot_stage_recall
 from ssd6d.eval.pose import model_points

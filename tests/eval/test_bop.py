@@ -15,15 +15,11 @@ from ssd6d.eval.bop import (
     MSPD_THRESHOLDS,
     MSSD_THRESHOLDS,
     TargetErrors,
-    depth_to_distance,
     evaluate_bop,
     match_greedy,
-    mspd,
-    mssd,
     recall_per_threshold,
-    symmetry_transformations,
-    vsd,
 )
+from ssd6d.eval.bop_errors import depth_to_distance, mspd, mssd, symmetry_transformations, vsd
 
 HALF = 0.05  # cube half side, metres
 CUBE = np.array([[x, y, z] for x in (-HALF, HALF) for y in (-HALF, HALF) for z in (-HALF, HALF)])

@@ -13,7 +13,8 @@ import pytest
 import trimesh
 
 from eval.standins import Est, Frame, Gt, Model
-from ssd6d.eval.bop import MSPD_THRESHOLDS, MSSD_THRESHOLDS, evaluate_bop, mssd, symmetry_transformations
+from ssd6d.eval.bop import MSPD_THRESHOLDS, MSSD_THRESHOLDS, evaluate_bop
+from ssd6d.eval.bop_errors import mssd, symmetry_transformations
 from ssd6d.eval.pose import add, adds, is_add_correct
 
 MM = 1000.0
