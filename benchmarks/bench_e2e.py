@@ -32,12 +32,12 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 from scipy.spatial.transform import Rotation
 from torch.utils.flop_counter import FlopCounterMode
 
 from ssd6d.data.bop import load_frames, load_models
+from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.geometry.rotation import nearest_view_inplane
 from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, PoseDecoder, decode_detections, hypothesis_pool
@@ -139,7 +139,7 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
     """Table rows for backbone, heads, decode + NMS and pool; returns (rows, backbone seconds, FLOPs, pools)."""
     model = SSD6D(build_backbone(name), len(obj_ids), len(views), len(inplanes)).eval().to(device)
     height, width = image.shape[-2:]
-    x = F.interpolate(image[None].to(device), size=(size, size), mode="bilinear", antialias=True)
+    x = resize_to_network_input(image[None].to(device), size)
     x = (x - model.mean) / model.std
     priors = model.priors(size)
     decoder = PoseDecoder.from_models(

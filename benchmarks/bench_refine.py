@@ -25,11 +25,11 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from bench_e2e import LMO_NEEDS, MB, measure, network_stages
 from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 
 from ssd6d.data.bop import load_frames, load_models
+from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.refine import (
     RefineConfig,
@@ -61,7 +61,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cache:
         _, _, _, _, model, (pools, kept) = network_stages(BACKBONE, SIZE, cpu, frame, image, K, obj_ids, models,
                                                           views, inplanes, cache, args.repeats)
-        x = F.interpolate(image[None], size=(SIZE, SIZE), mode="bilinear", antialias=True)
+        x = resize_to_network_input(image[None], SIZE)
         with torch.no_grad():
             forward, _, _ = measure(lambda: model.heads(model.backbone(x)), 10, cpu)
         start = time.perf_counter()

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from ssd6d.data.bop import GtInstance, ObjectModel, load_frames
+from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.data.synth import SceneGenerator
 from ssd6d.geometry.rotation import nearest_rotation, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetric_view_mask, symmetry_rotations
@@ -126,15 +126,14 @@ class PoseLabeler:
 
 
 def _resize_sample(image: torch.Tensor, K: np.ndarray, image_size: int | None):
-    """Resize (3, H, W) to (3, S, S); returns the image, the scaled K and the (sx, sy) factors."""
+    """Resize (3, H, W) to the network's (3, S, S) (``resize_to_network_input``, as detection does); returns
+    the image, the scaled K and the (sx, sy) factors."""
     _, h, w = image.shape
     if image_size is None or (h == w == image_size):
         return image, np.asarray(K, dtype=np.float64), (1.0, 1.0)
     sx, sy = image_size / w, image_size / h
-    resized = F.interpolate(image[None], size=(image_size, image_size), mode="bilinear", antialias=True,
-                            align_corners=False)[0].clamp(0, 1)
     K = np.diag([sx, sy, 1.0]) @ np.asarray(K, dtype=np.float64)
-    return resized, K, (sx, sy)
+    return resize_to_network_input(image, image_size), K, (sx, sy)
 
 
 def make_sample(

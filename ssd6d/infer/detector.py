@@ -2,7 +2,8 @@
 
 Conventions: metres; ``x_cam = R @ x_model + t``; OpenCV camera; images (B, 3, H, W) RGB in [0, 1];
 K (B, 3, 3) or (3, 3) of the original W x H images. The network sees each image resized to S x S
-(non-uniform scaling, as its training renders with K scaled the same way), so boxes are decoded in
+(``ssd6d.data.network_input``, the resize of its training samples: non-uniform, with K scaled the same
+way), so boxes are decoded in
 S x S pixels, scaled back to W x H, and turned into translations with the original K.
 
 ``PoseDecoder`` holds everything but the network (priors, per-class reference tables, view masks,
@@ -15,10 +16,10 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from ssd6d.data.bop import ObjectModel
+from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.geometry.boxes import DEFAULT_VARIANCES
 from ssd6d.geometry.camera import check_intrinsics
 from ssd6d.geometry.symmetry import symmetric_view_mask, symmetry_rotations
@@ -271,5 +272,5 @@ class Detector:
         return self.decoder.decode(outputs, K, image_size, pose_logits)
 
     def network_input(self, images: Tensor) -> Tensor:
-        S = self.image_size
-        return F.interpolate(images, size=(S, S), mode="bilinear", antialias=True, align_corners=False)
+        """Images (B, 3, H, W) resized to the network's S x S, as training resized its samples."""
+        return resize_to_network_input(images, self.image_size)

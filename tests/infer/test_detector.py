@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 import trimesh
 
 from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_results_csv
-from ssd6d.data.dataset import PoseLabeler
+from ssd6d.data.dataset import PoseLabeler, make_sample
+from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.geometry.views import ViewConfig, inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, Detections, Detector, PoseDecoder
 from ssd6d.infer.oracle import oracle_outputs
@@ -54,10 +54,20 @@ def test_detect_shapes_and_equivalence_to_manual_decoding(detector):
     d = dets[0]
     assert d.pool_R.shape == (5, 9, 3, 3) and d.pool_t.shape == (5, 9, 3) and d.pool_scores.shape == (5, 9)
     assert set(d.obj_ids.tolist()) <= {3, 7} and (d.scores[:-1] >= d.scores[1:]).all()
-    resized = F.interpolate(images, size=(96, 96), mode="bilinear", antialias=True, align_corners=False)
+    resized = resize_to_network_input(images, 96)
     with torch.no_grad():
         manual = detector.decoder.decode(detector.model(resized), K_half, (320, 240))
     assert torch.equal(manual[1].boxes, dets[1].boxes) and torch.equal(manual[1].pool_t, dets[1].pool_t)
+
+
+def test_detection_resizes_an_image_as_training_samples_do(objects, detector):
+    """The same 320 x 240 picture through the training sample and through detection: the same network input."""
+    image = torch.rand(3, 240, 320, generator=torch.Generator().manual_seed(1))
+    image[:, :40] = 1.0  # saturated rows, where an unclamped resize could step past 1
+    labeler = PoseLabeler(objects, ViewConfig(level=1, inplane_min_deg=-10, inplane_max_deg=10, inplane_step_deg=10))
+    sample = make_sample(image, K.numpy(), (), labeler, image_size=96)
+    assert sample["image"].shape == (3, 96, 96)
+    assert torch.equal(detector.network_input(image[None])[0], sample["image"])
 
 
 def test_threshold_one_gives_empty_detections(objects, detector):
