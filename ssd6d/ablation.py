@@ -4,7 +4,7 @@ For every pool size (V views x R in-plane angles per detection) and refinement m
 hypothesis as the network ranks it; "rgb": contour refinement; "rgbd": projective ICP on depth; both followed
 by verification, which keeps the best-verified hypothesis of each pool) the checkpoint's detector runs on
 every image of a BOP split (its ``test_targets_bop19.json`` images when it has them), writes a BOP results
-CSV, and ``ssd6d.eval.report.evaluate_results`` scores it. The table holds the mean over objects of the
+CSV, and ``ssd6d.eval.report.write_report`` scores it. The table holds the mean over objects of the
 paper's metrics (VSS, ADD, ADD-S: over the detected instances; F1).
 
 Without refinement only the top hypothesis counts, so V x R changes nothing there; with refinement a larger
@@ -37,7 +37,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from ssd6d.data.bop import Frame, load_frames, load_targets, write_detections_json, write_results_csv
-from ssd6d.eval.report import evaluate_results
+from ssd6d.eval.report import write_report
 from ssd6d.eval.tables import write_text_atomic
 from ssd6d.infer import DecoderConfig
 from ssd6d.pipeline import build_detector, detect_frames, starting_refine
@@ -65,7 +65,7 @@ def default_infer() -> dict:
 
 
 def split_frames(root: Path, split: str) -> list[Frame]:
-    """The frames evaluate_results scores: the BOP'19 targets' images when the dataset lists them."""
+    """The frames write_report scores: the BOP'19 targets' images when the dataset lists them."""
     if split == "test" and (root / "test_targets_bop19.json").is_file():
         return load_frames(root, split, load_targets(root))
     return load_frames(root, split)
@@ -105,7 +105,7 @@ def pool_ablation(
         pool_sizes: (V, R) pairs, the infer group's top_views, top_inplanes. refine_modes: of "none", "rgb", "rgbd".
         infer: conf/infer/ options over the checkpoint's stored decoding (None: the stored one, else the
             defaults); top_views / top_inplanes are replaced.
-        eval_models_subdir, names: as evaluate_results' models_subdir and names.
+        eval_models_subdir, names: as write_report's models_subdir and names.
         refine: the refinement settings (a RefineConfig, or conf/refine/ options over the stored ones),
             run with each mode of ``refine_modes``.
     Returns:
@@ -143,7 +143,7 @@ def pool_ablation(
                                                              renderer=renderer, boxes=boxes)
                 write_results_csv(setting / "results.csv", estimates)
                 write_detections_json(setting / "detections.json", boxes)
-                report = evaluate_results(
+                report = write_report(
                     root, setting / "results.csv", setting / "eval", split, eval_models_subdir, names,
                     detections=setting / "detections.json",
                 )

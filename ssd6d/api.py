@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ssd6d.environment import use_threads
-from ssd6d.eval.report import evaluate_results as _evaluate_results
+from ssd6d.eval.report import write_report
 from ssd6d.infer import DecoderConfig
 from ssd6d.inputs import checked_depth, checked_image, checked_intrinsics
 from ssd6d.pipeline import build_detector, detect_image, intrinsics_for, refine_templates, starting_refine
@@ -104,11 +104,11 @@ def load_detector(checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping
 
 
 def evaluate_results(results_csv, dataset_root, out_dir=None, **options) -> dict:
-    """The metrics dict of a BOP results CSV on a BOP dataset (``ssd6d.eval.report.evaluate_results``: keys
+    """The metrics dict of a BOP results CSV on a BOP dataset (``ssd6d.eval.report.write_report``: keys
     ``bop`` (AR and its recalls), ``paper`` (per-object F1, AP, pose IoU, VSS, ADD, ADD-S), ``markdown``, ...).
     The report's files go to ``out_dir`` (None: a temporary folder, removed). ``options``: split,
     models_subdir, names, detections (a BOP 2D-detections JSON: F1/AP from its boxes), targets."""
     if out_dir is not None:
-        return _evaluate_results(dataset_root, results_csv, out_dir, **options)
+        return write_report(dataset_root, results_csv, out_dir, **options)
     with tempfile.TemporaryDirectory(prefix="ssd6d_eval_") as tmp:
-        return _evaluate_results(dataset_root, results_csv, tmp, **options)
+        return write_report(dataset_root, results_csv, tmp, **options)

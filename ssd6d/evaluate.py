@@ -17,12 +17,12 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
 from ssd6d.configs import CONF_DIR
-from ssd6d.eval.report import evaluate_results
+from ssd6d.eval.report import write_report
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="evaluate")
 def main(cfg: DictConfig) -> float:
-    report = evaluate_results(
+    report = write_report(
         to_absolute_path(cfg.dataset_root), to_absolute_path(cfg.results), to_absolute_path(cfg.out_dir),
         split=cfg.split, models_subdir=cfg.models_subdir, targets=cfg.targets,
         detections=to_absolute_path(cfg.detections) if cfg.detections else None,

@@ -26,7 +26,7 @@ import torch
 from tqdm import tqdm
 
 from ssd6d.data.bop import load_frames, load_models, write_detections_json, write_results_csv
-from ssd6d.eval.report import dataset_targets, evaluate_results, evaluation_models
+from ssd6d.eval.report import dataset_targets, evaluation_models, write_report
 from ssd6d.eval.stages import StageObject, frame_stages, write_stage_report
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer import DecoderConfig, Detector
@@ -218,7 +218,7 @@ def test_checkpoint(checkpoint, dataset_root, out_dir, infer: DecoderConfig | Ma
     write_results_csv(out_dir / "results.csv", estimates)
     write_detections_json(out_dir / "detections.json", boxes)
     try:
-        report = evaluate_results(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names,
+        report = write_report(dataset_root, out_dir / "results.csv", out_dir / "eval", split=split, names=names,
                                   detections=out_dir / "detections.json")
     finally:
         if renderer is not None:

@@ -1,6 +1,7 @@
 """The evaluation report of a BOP results CSV on a BOP dataset: the paper's metrics, BOP'19's, tables, plots.
 
-``evaluate_results(dataset_root, results_csv, out_dir, detections=None, targets="toolkit")`` writes to ``out_dir``:
+``write_report(dataset_root, results_csv, out_dir, detections=None, targets="toolkit")`` writes to ``out_dir``
+(``ssd6d.evaluate_results(results_csv, dataset_root)`` is the API's door to it):
 
 - ``metrics.md`` (per-object tables like the paper's: F1, AP; pose IoU, VSS, ADD, ADD-S; and BOP's AR_VSD,
   AR_MSSD, AR_MSPD, AR), ``paper_metrics.csv``, ``bop_metrics.csv``, ``metrics.json``;
@@ -8,7 +9,9 @@
   (fraction of the diameter), histograms of rotation and translation errors.
 
 Paper metrics, as in SSD-6D: detection F1 (the best over the score thresholds) and AP use the network's 2D
-boxes, pose IoU the boxes of the rendered poses.
+boxes, pose IoU the boxes of the rendered poses (records: ``ssd6d.eval.paper_records``; the acceptance
+thresholds, ADD(-S) < 0.1 x diameter and pose IoU > 0.5: ``ssd6d.eval.pose.is_add_correct``,
+``is_pose_iou_correct``).
 
 - With a detections file (BOP's 2D detection results, ``ssd6d.data.bop.read_detections_json``, as
   ``python -m ssd6d.detect`` writes it next to results.csv): its boxes, clipped to the image, are matched
@@ -23,7 +26,7 @@ boxes, pose IoU the boxes of the rendered poses.
   entirely outside the image take no part), and the report says so. Pose IoU is then not computed ("n/a"):
   a match already means an IoU > 0.5 of the same two boxes, so it would read 100 % whatever the poses.
 
-Inputs are checked before any scoring: a detection box outside its image, or reaching past it by more than half
+Inputs are checked before any scoring (``ssd6d.eval.report_checks``): a detection box outside its image, or reaching past it by more than half
 the image (corners [x1, y1, x2, y2] where BOP has [x, y, w, h]), stops with the file and the entry; rows of the
 results CSV (and detection entries) that repeat an earlier one exactly are kept, as BOP scores every row, and
 reported (a warning and a note under the paper table); a dataset without test_targets_bop19.json gets a
@@ -46,35 +49,25 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-import torch
-from PIL import Image
-from torchvision.ops import clip_boxes_to_image
 
-from ssd6d.data.bop import (
-    MM_PER_M,
-    load_frames,
-    load_models,
-    load_targets,
-    read_detections_json,
-    read_results_csv,
-)
+from ssd6d.data.bop import load_frames, load_models, load_targets, read_detections_json, read_results_csv
 from ssd6d.eval.bop import TOOLKIT_RULE, VISIB_GT_MIN, evaluate_bop
-from ssd6d.eval.detection import average_precision, f1_sweep, match_detections_to_gt, precision_recall_curve
+from ssd6d.eval.detection import average_precision, f1_sweep, precision_recall_curve
+from ssd6d.eval.paper_records import link_detections, paper_records
 from ssd6d.eval.plots import (
     plot_add_recall,
     plot_error_histogram,
     plot_f1_vs_threshold,
     plot_precision_recall,
 )
-from ssd6d.eval.pose import (
-    add,
-    add_recall_curve,
-    adds,
-    mask_boxes,
-    pose_iou,
-    rotation_error_deg,
-    translation_error,
-    vss,
+from ssd6d.eval.pose import add_recall_curve, is_add_correct, is_pose_iou_correct
+from ssd6d.eval.report_checks import (
+    check_detections_in_dataset,
+    check_estimates_in_dataset,
+    detection_key,
+    estimate_key,
+    repeat_note,
+    repeated_entries,
 )
 from ssd6d.eval.tables import (
     BOP_COLUMNS,
@@ -87,229 +80,16 @@ from ssd6d.eval.tables import (
 )
 
 ADD_FRACTIONS = np.linspace(0.0, 0.5, 51)
-ACCEPT_ADD = 0.1  # fraction of the diameter
-ACCEPT_IOU = 0.5
-
-
-def check_estimates_in_dataset(estimates, frames, models, results_csv) -> None:
-    """ValueError naming the first results row whose image or object the dataset does not have, or the
-    file when its translations are not at the ground truth's depths (``check_depth_units``)."""
-    images = {(f.scene_id, f.im_id) for f in frames}
-    for line, e in enumerate(estimates, start=2):  # line 1 is the header
-        if (e.scene_id, e.im_id) not in images:
-            raise ValueError(f"{results_csv}: line {line}: image (scene {e.scene_id}, im {e.im_id}) is not in the dataset")
-        if e.obj_id not in models:
-            raise ValueError(f"{results_csv}: line {line}: object {e.obj_id} is not a model of the dataset {sorted(models)}")
-    check_depth_units(estimates, frames, results_csv)
-
-
-DEPTH_RANGE_FACTOR = 10.0  # how far outside the ground truth's depth range the typical estimate may lie
-
-
-def check_depth_units(estimates, frames, results_csv) -> None:
-    """ValueError with a unit hint when the median estimate depth is more than ``DEPTH_RANGE_FACTOR`` outside
-    the ground truth's depth range: a file in metres (or in micrometres) would score 0 everywhere, silently.
-    Single wild estimates are legitimate (a wrong pose) and pass."""
-    gt_depths = [g.t[2] for f in frames for g in f.instances]
-    if not estimates or not gt_depths:
-        return
-    low, high = min(gt_depths), max(gt_depths)
-    depth = float(np.median([abs(e.t[2]) for e in estimates]))
-    if low / DEPTH_RANGE_FACTOR <= depth <= high * DEPTH_RANGE_FACTOR:
-        return
-    ratio = np.sqrt(low * high) / max(depth, 1e-12)
-    unit = "metres" if 300 < ratio < 3000 else "another unit"
-    hint = (f"t is about {ratio:.3g}x too small (written in {unit}?)" if ratio > 1
-            else f"t is about {1 / ratio:.3g}x too large")
-    raise ValueError(f"{results_csv}: the median estimate depth is {depth * MM_PER_M:.4g} mm, but the ground truth "
-                     f"lies at {low * MM_PER_M:.4g}-{high * MM_PER_M:.4g} mm: {hint}; BOP results hold t in millimetres")
-
-
-def _stack(items, field: str, shape: tuple) -> np.ndarray:
-    return np.array([getattr(i, field) for i in items], dtype=np.float64).reshape(-1, *shape)
-
-
-def _full_masks(renderer, items, K) -> torch.Tensor:
-    if not items:
-        return torch.zeros((0, renderer.height, renderer.width), dtype=torch.bool)
-    out = renderer.render([i.obj_id for i in items], _stack(items, "R", (3, 3)), _stack(items, "t", (3,)), K, rgb=False)
-    return torch.from_numpy(out.masks_full)
-
-
 TARGET_RULES = {"toolkit": TOOLKIT_RULE, "visib_fract": VISIB_GT_MIN}  # targets= -> evaluate_bop's visib_gt_min
-
-
-# How far past the image's border a box may reach, as a fraction of the image's width or height: a box of the
-# whole object (ssd6d's, BOP's bbox_obj) reaches past it by the part of the object the image cuts off
-PAST_BORDER_TOLERANCE = 0.5
-
-
-def image_size(frame) -> tuple[int, int]:
-    """(width, height) of a frame's RGB image, from its header (the image is not read)."""
-    with Image.open(frame.rgb_path) as im:
-        return im.size
-
-
-def box_outside_image(box: np.ndarray, width: int, height: int) -> str | None:
-    """Why xyxy ``box`` cannot be a detection in a ``width`` x ``height`` image (None when it can): it does not
-    overlap the image, or reaches past its border by more than ``PAST_BORDER_TOLERANCE`` of the image's size."""
-    x1, y1, x2, y2 = box.tolist()
-    if x1 >= width or y1 >= height or x2 <= 0 or y2 <= 0:
-        return f"it lies outside the {width} x {height} image"
-    margin_x, margin_y = PAST_BORDER_TOLERANCE * width, PAST_BORDER_TOLERANCE * height
-    if x1 < -margin_x or y1 < -margin_y or x2 > width + margin_x or y2 > height + margin_y:
-        return (f"it reaches from ({x1:g}, {y1:g}) to ({x2:g}, {y2:g}), more than half the {width} x {height} "
-                "image past its border")
-    return None
-
-
-def check_detections_in_dataset(detections, frames, models, detections_json) -> None:
-    """ValueError naming the first detection whose image or object the dataset does not have, or whose box
-    lies outside its image or far past it (``box_outside_image``: corners given as [x1, y1, x2, y2], say)."""
-    frame_of = {(f.scene_id, f.im_id): f for f in frames}
-    sizes = {}
-    for i, d in enumerate(detections):
-        where = f"{detections_json}: detection {i}"
-        if (d.scene_id, d.im_id) not in frame_of:
-            raise ValueError(f"{where}: image (scene {d.scene_id}, im {d.im_id}) is not in the dataset")
-        if d.obj_id not in models:
-            raise ValueError(f"{where}: object {d.obj_id} is not a model of the dataset {sorted(models)}")
-        if (d.scene_id, d.im_id) not in sizes:
-            sizes[(d.scene_id, d.im_id)] = image_size(frame_of[(d.scene_id, d.im_id)])
-        problem = box_outside_image(d.box, *sizes[(d.scene_id, d.im_id)])
-        if problem is not None:
-            x1, y1, x2, y2 = d.box.tolist()
-            raise ValueError(f"{where}: 'bbox' [{x1:g}, {y1:g}, {x2 - x1:g}, {y2 - y1:g}] is not a box of image "
-                             f"(scene {d.scene_id}, im {d.im_id}): {problem}. BOP boxes are [x, y, w, h] (top-left "
-                             "corner, width, height), not corners [x1, y1, x2, y2]")
-
-
-def repeated_entries(items, key) -> int:
-    """How many of ``items`` repeat an earlier one exactly (equal ``key(item)``)."""
-    seen = set()
-    repeats = 0
-    for item in items:
-        k = key(item)
-        repeats += k in seen
-        seen.add(k)
-    return repeats
-
-
-def estimate_key(e) -> tuple:
-    return e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes()
-
-
-def detection_key(d) -> tuple:
-    return d.scene_id, d.im_id, d.obj_id, d.score, d.box.tobytes()
-
-
-def repeat_note(path, repeats: int, total: int, what: str) -> str | None:
-    """The warning (and report note) for ``repeats`` exact repeats among ``total`` entries of ``path``."""
-    if not repeats:
-        return None
-    return (f"{path}: {repeats} of {total} {what} repeat an earlier one exactly: they are kept and scored as "
-            "estimates of their own, as BOP scores every row (a repeat of a found instance's estimate is a false "
-            "positive, and can take a target's place in the BOP recalls); remove them if they are not meant")
-
-
-def _by_score(items) -> dict[tuple[int, int, int], list[int]]:
-    """Indices of ``items`` per (scene_id, im_id, obj_id), by descending score (ties in their order)."""
-    groups = defaultdict(list)
-    for i in sorted(range(len(items)), key=lambda i: -items[i].score):  # sorted is stable
-        groups[(items[i].scene_id, items[i].im_id, items[i].obj_id)].append(i)
-    return groups
-
-
-def link_detections(detections, estimates, detections_json="detections", results_csv="results") -> list[int]:
-    """Index into ``estimates`` of each detection's estimate: within an (image, object), the k-th best-scored
-    detection goes with the k-th best-scored estimate. ValueError naming both files and the first (image,
-    object) where they hold different numbers of entries."""
-    dets, ests = _by_score(detections), _by_score(estimates)
-    for key in sorted(dets.keys() | ests.keys()):
-        if len(dets.get(key, ())) != len(ests.get(key, ())):
-            raise ValueError(
-                f"{detections_json} and {results_csv} do not pair one box to one estimate: (scene {key[0]}, "
-                f"im {key[1]}, obj {key[2]}) has {len(dets.get(key, ()))} detection(s) and "
-                f"{len(ests.get(key, ()))} estimate(s)")
-    estimate_of = [0] * len(detections)
-    for key, det_idx in dets.items():
-        for d, e in zip(det_idx, ests[key]):
-            estimate_of[d] = e
-    return estimate_of
-
-
-def _clipped_boxes(detections, width: int, height: int) -> torch.Tensor:
-    if not detections:
-        return torch.zeros((0, 4), dtype=torch.float64)
-    boxes = torch.as_tensor(np.stack([d.box for d in detections]), dtype=torch.float64)
-    return clip_boxes_to_image(boxes, (height, width))
-
-
-def paper_records(estimates, frames, models, renderer, detections=None) -> dict[int, dict[str, np.ndarray]]:
-    """Per object: ``scores``, ``is_tp`` (per detection), ``num_gt``; per found GT instance ``add``, ``adds``
-    (fractions of the diameter), ``rot_deg``, ``trans_m``, ``vss`` of its estimate and, with ``detections``
-    (``Detection2D``, one per estimate, see ``link_detections``), ``iou``. Without ``detections`` the boxes of
-    the estimates' rendered masks are the detections (module docstring)."""
-    by_image = defaultdict(list)
-    for e in estimates:
-        by_image[(e.scene_id, e.im_id)].append(e)
-    dets_by_image = defaultdict(list)
-    if detections is not None:
-        estimate_of = link_detections(detections, estimates)
-        for d, e in zip(detections, estimate_of):
-            dets_by_image[(d.scene_id, d.im_id)].append((d, estimates[e]))
-    records: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
-    for frame in frames:
-        gts = [g for g in frame.instances if g.obj_id in models]
-        size = image_size(frame)
-        if (renderer.width, renderer.height) != size:
-            renderer.resize(*size)
-        gt_masks = _full_masks(renderer, gts, frame.K)
-        # Ground truth that projects entirely outside the image has no box: it takes no part.
-        in_image = gt_masks.flatten(1).any(1).tolist()
-        gts, gt_masks = [g for g, keep in zip(gts, in_image) if keep], gt_masks[in_image]
-        if detections is None:
-            ests = by_image.get((frame.scene_id, frame.im_id), [])
-            est_masks = _full_masks(renderer, ests, frame.K)
-            in_image = est_masks.flatten(1).any(1).tolist()  # no rendered box, no detection
-            ests, est_masks = [e for e, keep in zip(ests, in_image) if keep], est_masks[in_image]
-            boxes, found_by = mask_boxes(est_masks).reshape(-1, 4), ests
-        else:
-            pairs = dets_by_image.get((frame.scene_id, frame.im_id), [])
-            found_by, ests = [d for d, _ in pairs], [e for _, e in pairs]
-            est_masks = _full_masks(renderer, ests, frame.K)
-            boxes = _clipped_boxes(found_by, *size)
-        for g in gts:
-            records[g.obj_id]["num_gt"].append(1)
-        matched = match_detections_to_gt(
-            boxes, [d.score for d in found_by], [d.obj_id for d in found_by], [0] * len(found_by),
-            mask_boxes(gt_masks).reshape(-1, 4), [g.obj_id for g in gts], [0] * len(gts),
-        )
-        for d, j in zip(found_by, matched.tolist()):
-            records[d.obj_id]["scores"].append(d.score)
-            records[d.obj_id]["is_tp"].append(j >= 0)
-        tp = [i for i, j in enumerate(matched.tolist()) if j >= 0]
-        for i in tp:
-            e, g = ests[i], gts[int(matched[i])]
-            points, diameter = np.asarray(models[e.obj_id].mesh.vertices), models[e.obj_id].diameter
-            rec = records[e.obj_id]
-            rec["add"].append(float(add(e.R, e.t, g.R, g.t, points)) / diameter)
-            rec["adds"].append(float(adds(e.R, e.t, g.R, g.t, points)) / diameter)
-            rec["rot_deg"].append(float(rotation_error_deg(e.R, g.R)))
-            rec["trans_m"].append(float(translation_error(e.t, g.t)))
-        if tp:
-            est_tp, gt_tp = est_masks[tp], gt_masks[matched[tp]]
-            overlaps = vss(est_tp, gt_tp).tolist()
-            ious = pose_iou(est_tp, gt_tp).tolist() if detections is not None else [None] * len(tp)
-            for i, iou, overlap in zip(tp, ious, overlaps):
-                records[ests[i].obj_id]["vss"].append(overlap)
-                if iou is not None:
-                    records[ests[i].obj_id]["iou"].append(iou)
-    return {obj_id: {k: np.asarray(v) for k, v in rec.items()} for obj_id, rec in sorted(records.items())}
 
 
 def _mean_or_none(values) -> float | None:
     return float(np.mean(values)) if len(values) else None
+
+
+def _accepted_fraction(is_correct, values) -> float | None:
+    """The fraction of ``values`` the paper's acceptance test ``is_correct`` (``ssd6d.eval.pose``) passes."""
+    return float(is_correct(values).double().mean()) if len(values) else None
 
 
 def paper_rows(records, names) -> dict[str, dict]:
@@ -317,7 +97,7 @@ def paper_rows(records, names) -> dict[str, dict]:
     and ADD-S (< 10 % diameter)."""
     rows = {}
     for obj_id, rec in records.items():
-        num_gt = len(rec.get("num_gt", ()))
+        num_gt = rec.get("num_gt", 0)
         f1 = ap = None
         if num_gt:
             scores, is_tp = rec.get("scores", np.zeros(0)), rec.get("is_tp", np.zeros(0, bool))
@@ -326,10 +106,11 @@ def paper_rows(records, names) -> dict[str, dict]:
         rows[names.get(obj_id, str(obj_id))] = {
             "F1": f1,
             "AP": ap,
-            "IoU": _mean_or_none(rec.get("iou", ()) > ACCEPT_IOU) if len(rec.get("iou", ())) else None,
+            "IoU": _accepted_fraction(is_pose_iou_correct, rec.get("iou", ())),
             "VSS": _mean_or_none(rec.get("vss", ())),
-            "ADD": _mean_or_none(rec.get("add", ()) < ACCEPT_ADD) if len(rec.get("add", ())) else None,
-            "ADD-S": _mean_or_none(rec.get("adds", ()) < ACCEPT_ADD) if len(rec.get("adds", ())) else None,
+            # add/adds are fractions of the diameter already: the paper's threshold of a diameter of 1
+            "ADD": _accepted_fraction(lambda errors: is_add_correct(errors, 1.0), rec.get("add", ())),
+            "ADD-S": _accepted_fraction(lambda errors: is_add_correct(errors, 1.0), rec.get("adds", ())),
         }
     return rows
 
@@ -339,14 +120,14 @@ def write_plots(records, models, names, plot_dir: Path) -> list[Path]:
     paths = []
     scores = np.concatenate([r.get("scores", np.zeros(0)) for r in records.values()])
     is_tp = np.concatenate([r.get("is_tp", np.zeros(0, bool)) for r in records.values()])
-    num_gt = sum(len(r.get("num_gt", ())) for r in records.values())
+    num_gt = sum(r.get("num_gt", 0) for r in records.values())
     if num_gt and len(scores):
         thresholds, precision, recall, f1 = f1_sweep(scores, is_tp, num_gt)
         paths.append(plot_f1_vs_threshold(thresholds, f1, plot_dir / "f1_vs_threshold.png", precision, recall))
         curves = {}
         for obj_id, r in records.items():
-            if len(r.get("scores", ())) and len(r.get("num_gt", ())):
-                _, p, rc = precision_recall_curve(r["scores"], r["is_tp"], len(r["num_gt"]))
+            if len(r.get("scores", ())) and r.get("num_gt", 0):
+                _, p, rc = precision_recall_curve(r["scores"], r["is_tp"], r["num_gt"])
                 curves[names.get(obj_id, str(obj_id))] = (p, rc)
         paths.append(plot_precision_recall(curves, plot_dir / "precision_recall.png"))
     detected = {o: r for o, r in records.items() if len(r.get("add", ()))}
@@ -421,7 +202,7 @@ def evaluation_models(root) -> str:
     return "models_eval" if (Path(root) / "models_eval").is_dir() else "models"
 
 
-def evaluate_results(
+def write_report(
     dataset_root, results_csv, out_dir, split: str = "test", models_subdir: str | None = None,
     names: dict[int, str] | None = None, renderer=None, detections=None, targets: str = "toolkit",
 ) -> dict:
@@ -477,7 +258,7 @@ def evaluate_results(
     notes = [detection_note(detections, len(boxes or ())), *input_notes]
     bop_notes = [target_note(targets, targets_file), *bop["notes"]]
     markdown = (
-        f"## Paper metrics ({len(estimates)} estimates, {sum(len(r.get('num_gt', ())) for r in records.values())}"
+        f"## Paper metrics ({len(estimates)} estimates, {sum(r.get('num_gt', 0) for r in records.values())}"
         f" ground-truth instances)\n\n{format_markdown(paper, PAPER_COLUMNS)}"
         + "".join(f"\n_{note}_\n" for note in notes)
         + f"\n## BOP'19 metrics ({bop['targets_count']} targets)\n\n{format_markdown(bop_table, BOP_COLUMNS)}"

@@ -19,7 +19,7 @@ from ssd6d.data.bop import (
     write_detections_json,
     write_models,
 )
-from ssd6d.eval.report import link_detections
+from ssd6d.eval.paper_records import link_detections
 from ssd6d.infer.detections import Detections
 
 

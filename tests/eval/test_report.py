@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ssd6d.data.bop import Detection2D, PoseEstimate, load_frames, write_detections_json, write_results_csv
-from ssd6d.eval.report import evaluate_results
+from ssd6d.eval.report import write_report
 
 PERFECT = {"F1": 1.0, "AP": 1.0, "IoU": 1.0, "VSS": 1.0, "ADD": 1.0, "ADD-S": 1.0}
 
@@ -29,7 +29,7 @@ def gt_detections(root, score=1.0):
 def test_ground_truth_scores_perfectly(toy_dataset, tmp_path):
     write_results_csv(tmp_path / "gt.csv", estimates_from_gt(toy_dataset))
     write_detections_json(tmp_path / "detections.json", gt_detections(toy_dataset))
-    report = evaluate_results(toy_dataset, tmp_path / "gt.csv", tmp_path / "out", names={},
+    report = write_report(toy_dataset, tmp_path / "gt.csv", tmp_path / "out", names={},
                               detections=tmp_path / "detections.json")
     for row in report["paper"].values():
         assert row == PERFECT
@@ -49,7 +49,7 @@ def test_known_shift_gives_the_implied_recalls(toy_dataset, tmp_path):
     diameters = {i: m.diameter for i, m in load_models(toy_dataset).items()}
     # 0.22 x diameter along x: ADD = 0.22 d fails the 0.1 d test; MSSD passes the thresholds 0.25 .. 0.5 (6 of 10).
     write_results_csv(tmp_path / "shift.csv", estimates_from_gt(toy_dataset, lambda o: 0.22 * diameters[o]))
-    report = evaluate_results(toy_dataset, tmp_path / "shift.csv", tmp_path / "out", names={})
+    report = write_report(toy_dataset, tmp_path / "shift.csv", tmp_path / "out", names={})
     for row in report["paper"].values():
         assert row["ADD"] == 0.0
     assert report["bop"]["AR_MSSD"] == pytest.approx(0.6)
@@ -60,7 +60,7 @@ def test_f1_counts_false_positives_and_misses(toy_dataset, tmp_path):
     kept = gt[1:]  # one instance missed
     far = [PoseEstimate(e.scene_id, e.im_id, e.obj_id, 0.9, e.R, e.t + np.array([0.0, 0.0, 0.3])) for e in gt[:1]]
     write_results_csv(tmp_path / "mixed.csv", kept + far)  # ... and one estimate twice as far away: wrong box
-    report = evaluate_results(toy_dataset, tmp_path / "mixed.csv", tmp_path / "out", names={})
+    report = write_report(toy_dataset, tmp_path / "mixed.csv", tmp_path / "out", names={})
     obj = str(gt[0].obj_id)
     num_gt = sum(e.obj_id == gt[0].obj_id for e in gt)
     # Best threshold keeps only the correct ones (score 1.0 > 0.9): TP = num_gt - 1, no FP.
@@ -77,7 +77,7 @@ def test_rows_naming_what_the_dataset_lacks_are_errors(toy_dataset, tmp_path, ch
     fields |= change
     write_results_csv(tmp_path / "bad.csv", [PoseEstimate(**fields)])
     with pytest.raises(ValueError, match=message):
-        evaluate_results(toy_dataset, tmp_path / "bad.csv", tmp_path / "out")
+        write_report(toy_dataset, tmp_path / "bad.csv", tmp_path / "out")
 
 
 @pytest.mark.slow  # ~30 s; tests/eval/test_bop_lmo.py covers the BOP half on these frames by default
@@ -85,7 +85,7 @@ def test_ground_truth_of_real_lmo_frames_scores_perfectly(lmo_dir, tmp_path):
     frames = load_frames(lmo_dir)
     write_results_csv(tmp_path / "gt.csv", [PoseEstimate(f.scene_id, f.im_id, g.obj_id, 1.0, g.R, g.t)
                                             for f in frames for g in f.instances])
-    report = evaluate_results(lmo_dir, tmp_path / "gt.csv", tmp_path / "out")
+    report = write_report(lmo_dir, tmp_path / "gt.csv", tmp_path / "out")
     assert set(report["paper"]) == {"ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"}
     for row in report["paper"].values():  # no detections file: pose IoU is not computed
         assert row == PERFECT | {"IoU": None}

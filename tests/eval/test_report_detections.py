@@ -11,7 +11,8 @@ import torchvision.ops
 
 from eval.test_report import estimates_from_gt, gt_detections
 from ssd6d.data.bop import Detection2D, load_frames, load_models, write_detections_json, write_results_csv
-from ssd6d.eval.report import evaluate_results, link_detections, paper_records
+from ssd6d.eval.paper_records import link_detections, paper_records
+from ssd6d.eval.report import write_report
 
 
 @pytest.fixture(scope="module")
@@ -32,13 +33,13 @@ def test_a_wrong_pose_in_a_right_box_is_found_but_fails_pose_iou(toy_dataset, mo
     # with the ground truth's (or leave the image), so pose IoU = 0; object 2's poses are exact.
     shift = lambda obj_id: 1.5 * models[1].diameter if obj_id == 1 else 0.0
     results, detections = _write(tmp_path, estimates_from_gt(toy_dataset, shift), gt_detections(toy_dataset))
-    report = evaluate_results(toy_dataset, results, tmp_path / "out", names={}, detections=detections)
+    report = write_report(toy_dataset, results, tmp_path / "out", names={}, detections=detections)
     wrong, right = report["paper"]["1"], report["paper"]["2"]
     assert wrong["F1"] == 1.0 and wrong["AP"] == 1.0  # the network's boxes found every instance ...
     assert wrong["IoU"] == 0.0 and wrong["VSS"] == 0.0 and wrong["ADD"] == 0.0  # ... its poses are wrong
     assert right == {"F1": 1.0, "AP": 1.0, "IoU": 1.0, "VSS": 1.0, "ADD": 1.0, "ADD-S": 1.0}
     # Without the detections file the rendered boxes are the detections: object 1 is then not found at all.
-    plain = evaluate_results(toy_dataset, results, tmp_path / "plain", names={})
+    plain = write_report(toy_dataset, results, tmp_path / "plain", names={})
     assert plain["paper"]["1"]["F1"] < 0.5 and plain["paper"]["1"]["IoU"] is None
     assert plain["paper"]["2"]["F1"] == 1.0 and plain["paper"]["2"]["IoU"] is None
     assert "No detections file: detection F1/AP are computed from the boxes of the estimates' rendered poses" in (
@@ -80,11 +81,11 @@ def test_boxes_and_estimates_that_do_not_pair_are_named(toy_dataset, tmp_path):
     message = (rf"detections.json and .*results.csv do not pair one box to one estimate: \(scene {d.scene_id}, "
                rf"im {d.im_id}, obj {d.obj_id}\) has {n - 1} detection\(s\) and {n} estimate\(s\)")
     with pytest.raises(ValueError, match=message):
-        evaluate_results(toy_dataset, results, tmp_path / "out", detections=path)
+        write_report(toy_dataset, results, tmp_path / "out", detections=path)
     stray = Detection2D(0, 999, 1, 0.5, np.array([0.0, 0.0, 5.0, 5.0]))
     _, path = _write(tmp_path, [], [*detections, stray])
     with pytest.raises(ValueError, match=rf"detections.json: detection {len(detections)}: image \(scene 0, im 999\)"):
-        evaluate_results(toy_dataset, results, tmp_path / "out", detections=path)
+        write_report(toy_dataset, results, tmp_path / "out", detections=path)
 
 
 def test_boxes_pair_with_estimates_by_score_rank_within_image_and_object():
@@ -106,10 +107,10 @@ def test_the_toolkit_rule_counts_inst_count_instances_the_old_rule_every_visible
         [{"scene_id": s, "im_id": i, "obj_id": o, "inst_count": 1} for s, i, o in pairs]))
     results, _ = _write(tmp_path, estimates_from_gt(root))
     # Equal scores: each target keeps its first estimate, the GT of its first (and most visible) instance.
-    toolkit = evaluate_results(root, results, tmp_path / "toolkit", names={})
-    old = evaluate_results(root, results, tmp_path / "old", names={}, targets="visib_fract")
+    toolkit = write_report(root, results, tmp_path / "toolkit", names={})
+    old = write_report(root, results, tmp_path / "old", names={}, targets="visib_fract")
     assert toolkit["bop"]["targets_count"] == 8 and toolkit["bop"]["AR_MSSD"] == 1.0
     assert old["bop"]["targets_count"] == 15 and old["bop"]["AR_MSSD"] == pytest.approx(8 / 15)
     assert "inst_count most visible" in toolkit["markdown"] and "visib_fract >= 0.1" in old["markdown"]
     with pytest.raises(ValueError, match="targets must be one of"):
-        evaluate_results(root, results, tmp_path / "bad", targets="bop19")
+        write_report(root, results, tmp_path / "bad", targets="bop19")

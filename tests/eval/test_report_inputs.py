@@ -1,4 +1,4 @@
-"""What ``evaluate_results`` says about its inputs: where the targets came from, boxes that are not boxes of
+"""What ``write_report`` says about its inputs: where the targets came from, boxes that are not boxes of
 the image (corners where BOP has [x, y, w, h]), rows given twice."""
 
 import json
@@ -10,7 +10,8 @@ import pytest
 
 from eval.test_report import estimates_from_gt, gt_detections
 from ssd6d.data.bop import Detection2D, load_frames, load_models, write_detections_json, write_results_csv
-from ssd6d.eval.report import check_detections_in_dataset, evaluate_results
+from ssd6d.eval.report import write_report
+from ssd6d.eval.report_checks import check_detections_in_dataset
 
 WIDTH, HEIGHT = 160, 120  # the toy dataset's images (tests/eval/conftest.py)
 
@@ -29,7 +30,7 @@ def test_without_the_targets_file_evaluate_warns_and_the_note_says_where_the_tar
     write_results_csv(tmp_path / "gt.csv", estimates_from_gt(root))
     with pytest.warns(UserWarning, match=r"test_targets_bop19.json not found: the targets are made from the ground "
                                          r"truth of all 6 images of the split"):
-        made = evaluate_results(root, tmp_path / "gt.csv", tmp_path / "made", names={})
+        made = write_report(root, tmp_path / "gt.csv", tmp_path / "made", names={})
     assert "Targets from the ground truth (test_targets_bop19.json not found" in made["markdown"]
     assert made["bop"]["targets_file"] is None and made["bop"]["targets_count"] == 15  # every instance
 
@@ -41,7 +42,7 @@ def test_without_the_targets_file_evaluate_warns_and_the_note_says_where_the_tar
             targets[(f.scene_id, f.im_id, g.obj_id)] = targets.get((f.scene_id, f.im_id, g.obj_id), 0) + 1
     (root / "test_targets_bop19.json").write_text(json.dumps(
         [{"scene_id": s, "im_id": i, "obj_id": o, "inst_count": n} for (s, i, o), n in targets.items()]))
-    report, messages = caught_messages(lambda: evaluate_results(root, tmp_path / "gt.csv", tmp_path / "file", names={}))
+    report, messages = caught_messages(lambda: write_report(root, tmp_path / "gt.csv", tmp_path / "file", names={}))
     assert not [m for m in messages if "not found" in m]
     assert f"Targets from {root / 'test_targets_bop19.json'}. Valid ground truth" in report["markdown"]
     assert "not found" not in report["markdown"]
@@ -63,7 +64,7 @@ def test_boxes_written_as_corners_are_refused_naming_the_entry_and_bops_format(t
     with pytest.raises(ValueError, match=rf"corners.json: detection {first}: 'bbox' \[{x1}, {y1}, {x2}, {y2}\] is "
                                          r"not a box of image .*more than half the 160 x 120 image past its border\. "
                                          r"BOP boxes are \[x, y, w, h\]"):
-        evaluate_results(toy_dataset, tmp_path / "gt.csv", tmp_path / "out", detections=path)
+        write_report(toy_dataset, tmp_path / "gt.csv", tmp_path / "out", detections=path)
 
 
 @pytest.mark.parametrize("box, problem", [
@@ -88,7 +89,7 @@ def test_rows_given_twice_are_reported_and_scored_as_given(toy_dataset, tmp_path
     estimates, boxes = estimates_from_gt(toy_dataset), gt_detections(toy_dataset)
     write_results_csv(tmp_path / "twice.csv", estimates + estimates)
     write_detections_json(tmp_path / "twice.json", boxes + boxes)
-    report, messages = caught_messages(lambda: evaluate_results(
+    report, messages = caught_messages(lambda: write_report(
         toy_dataset, tmp_path / "twice.csv", tmp_path / "out", names={}, detections=tmp_path / "twice.json"))
     rows = f"{tmp_path / 'twice.csv'}: 15 of 30 rows repeat an earlier one exactly: they are kept and scored"
     entries = f"{tmp_path / 'twice.json'}: 15 of 30 entries repeat an earlier one exactly"
@@ -96,5 +97,5 @@ def test_rows_given_twice_are_reported_and_scored_as_given(toy_dataset, tmp_path
     assert any(note.startswith(rows) for note in report["notes"]) and rows in report["markdown"]
     for row in report["paper"].values():  # each instance found once, its repeat a false positive at the same score
         assert row["F1"] == pytest.approx(2 / 3)
-    once = evaluate_results(toy_dataset, tmp_path / "twice.csv", tmp_path / "again", names={})
+    once = write_report(toy_dataset, tmp_path / "twice.csv", tmp_path / "again", names={})
     assert any(note.startswith(rows) for note in once["notes"])  # without a detections file too

@@ -65,7 +65,7 @@ def test_evaluate_hints_at_the_unit_of_a_results_file_in_metres(toy_dataset, tmp
 
 
 def test_one_wild_translation_among_plausible_ones_is_a_wrong_pose_not_a_unit_error(toy_dataset, tmp_path):
-    from ssd6d.eval.report import check_depth_units
+    from ssd6d.eval.report_checks import check_depth_units
 
     frames = load_frames(toy_dataset, "test")
     estimates = ground_truth_estimates(toy_dataset)
