@@ -8,6 +8,8 @@ defaults:
 
 dataset_root: ???        # a BOP dataset whose models/ are rendered
 models_subdir: models
+camera: null             # the dataset's camera, scaled to scene.width x height (ssd6d.data.camera): null =
+                         # <dataset_root>/camera.json; a camera.json path (relative to it), or its fields
 obj_ids: null            # null = every model of the dataset
 out_dir: ???             # where the synthetic BOP dataset goes (resumable: rerun to continue)
 num_images: 1000

@@ -4,6 +4,9 @@
 # python -m ssd6d.train -m +exp=demo loss.alpha=1.0,1.5         a sweep: runs/multirun/<time>/<job number>/
 # torchrun --nproc_per_node=2 -m ssd6d.train +exp=demo         DistributedDataParallel (gloo on CPU, nccl on GPU)
 # python -m ssd6d.train +exp=demo resume=runs/<time>           continue a run (a run directory or a .pt file)
+# An experiment picks its dataset (conf/dataset/{lm,lmo,icmi,demo}.yaml: root, object ids, names, camera, test
+# split), and so can the command line (+dataset=lmo; dataset=icmi over an experiment's); without one, data.root
+# (and data.obj_ids, data.camera) name it.
 defaults:
   - data: composed
   - views: default    # the (view, in-plane) classes (conf/views/): labels, scenes, checkpoint meta

@@ -34,10 +34,9 @@ from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
 from ssd6d.pipeline import test_checkpoint
 from ssd6d.refine import RefineConfig
-from ssd6d.train import train
+from ssd6d.train import object_names, train
 
 TEST_SEED_OFFSET = 2_000_003  # test scenes come from their own stream (training: seed; validation: +1_000_003)
-DEMO_NAMES = {1: "ape", 9: "duck", 11: "glue"}
 
 
 def demo_config(overrides: list[str]):
@@ -69,7 +68,7 @@ def run_demo(overrides: list[str]) -> dict:
     infer = DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True))
     print(f"[3/5] detection, refinement ({refine.mode}) and verification; [4/5] evaluation")
     report = test_checkpoint(run_dir / "checkpoints" / "best.pt", test_root, run_dir,
-                             infer, "test", refine, DEMO_NAMES)
+                             infer, "test", refine, object_names(cfg))
     print(report["markdown"])
     if report["stages"]:
         print(stage_summary(report["stages"]))

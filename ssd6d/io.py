@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -87,9 +87,15 @@ def read_camera_json(path: str | Path) -> tuple[np.ndarray, int, int]:
         cam = dict(json.loads(Path(path).read_text()))  # a JSON list or number is no camera either
     except (OSError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: expected a BOP camera.json with fx, fy, cx, cy, width, height ({err})") from err
-    fx, fy, cx, cy, width, height = (camera_number(cam, key, path) for key in CAMERA_KEYS)
+    return camera_from_fields(cam, path)
+
+
+def camera_from_fields(cam: Mapping, where) -> tuple[np.ndarray, int, int]:
+    """K (3, 3) and (width, height) of a camera.json's fields (a mapping with fx, fy, cx, cy, width, height,
+    e.g. a ``data.camera`` setting); ValueError naming ``where`` and the key that is missing or not a number."""
+    fx, fy, cx, cy, width, height = (camera_number(cam, key, where) for key in CAMERA_KEYS)
     if fx <= 0 or fy <= 0 or width < 1 or height < 1 or width != int(width) or height != int(height):
-        raise ValueError(f"{path}: fx, fy must be positive and width, height positive integers, got fx={fx}, "
+        raise ValueError(f"{where}: fx, fy must be positive and width, height positive integers, got fx={fx}, "
                          f"fy={fy}, width={width}, height={height}")
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), int(width), int(height)
 
@@ -97,7 +103,15 @@ def read_camera_json(path: str | Path) -> tuple[np.ndarray, int, int]:
 CAMERA_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
 
-def camera_number(cam: dict, key: str, path) -> float:
+def write_camera_json(path: str | Path, K: np.ndarray, width: int, height: int) -> None:
+    """Atomic BOP camera.json of intrinsics K (3, 3) for ``width x height`` images (``read_camera_json``'s
+    inverse; depth_scale 1: depth PNGs in millimetres)."""
+    (fx, _, cx), (_, fy, cy) = np.asarray(K, dtype=np.float64)[:2].tolist()
+    fields = {"cx": cx, "cy": cy, "depth_scale": 1.0, "fx": fx, "fy": fy, "height": int(height), "width": int(width)}
+    write_atomic(path, json.dumps(fields, indent=2).encode())
+
+
+def camera_number(cam: Mapping, key: str, path) -> float:
     """``cam[key]`` as a finite number (JSON's true/false and strings are not)."""
     if key not in cam:
         raise ValueError(f"{path}: the key {key!r} is missing; a BOP camera.json has {', '.join(CAMERA_KEYS)}")

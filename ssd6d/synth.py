@@ -11,6 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_models
+from ssd6d.data.camera import training_intrinsics
 from ssd6d.data.synth import SceneGenerator, write_synthetic_dataset
 
 
@@ -22,7 +23,9 @@ def main(cfg: DictConfig) -> str:
     backgrounds = BackgroundPool(to_absolute_path(cfg.backgrounds) if cfg.backgrounds else None)
     scene_config = instantiate(cfg.scene, distance_range=tuple(cfg.scene.distance_range),
                                distractor_size=tuple(cfg.scene.distractor_size), _convert_="all")
-    generator = SceneGenerator(models, scene_config, backgrounds)
+    camera = OmegaConf.to_container(cfg.camera) if OmegaConf.is_config(cfg.camera) else cfg.camera
+    K = training_intrinsics(root, camera, scene_config.width, scene_config.height)
+    generator = SceneGenerator(models, scene_config, backgrounds, K=K)
     out = write_synthetic_dataset(
         to_absolute_path(cfg.out_dir), generator, cfg.num_images, seed=cfg.seed, workers=cfg.workers,
         split=cfg.split, images_per_scene=cfg.images_per_scene, with_depth=cfg.with_depth,

@@ -57,8 +57,9 @@ NON_MAIN_RANK_OVERRIDES = ["hydra.run.dir=.", "hydra.output_subdir=null", "hydra
 
 # data keys that say where the data is or how fast it is made, not what it is: a resumed run may change them
 # (a run may continue on another machine; the meshes are compared through the checkpoint's objects)
-# (online and pregenerated batches are the same scenes; composed ones differ by their compose settings)
-RUNTIME_DATA_KEYS = ("root", "folder", "batches", "background_dir", "workers", "compose.cache_dir",
+# (online and pregenerated batches are the same scenes; composed ones differ by their compose settings);
+# camera says where the intrinsics come from: what they are, the meta's K, is compared
+RUNTIME_DATA_KEYS = ("root", "folder", "batches", "background_dir", "workers", "camera", "compose.cache_dir",
                      "compose.workers", "compose.prefetch")
 
 
@@ -91,6 +92,13 @@ def inference_settings(cfg: DictConfig) -> dict:
     keep them in ``extra["inference"]``: ``ssd6d.load_detector`` starts from them."""
     return {"decoder": asdict(DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True))),
             "refine": asdict(RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True)))}
+
+
+def object_names(cfg: DictConfig) -> dict[int, str] | None:
+    """The objects' names the dataset group gives (``dataset.names``, conf/dataset/), which the checkpoint
+    stores; None without one (``ssd6d.model.objects.object_name`` names them)."""
+    names = OmegaConf.select(cfg, "dataset.names")
+    return None if names is None else {int(k): str(v) for k, v in names.items()}
 
 
 def train(cfg: DictConfig, run_dir: Path) -> float:
@@ -128,7 +136,7 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         scheduler = instantiate(cfg.optim.scheduler)(optimizer) if cfg.optim.scheduler is not None else None
         trainer = Trainer(model, instantiate(cfg.loss), optimizer, scheduler, instantiate(cfg.augment, _convert_="all"),
                           train_batches, val_loader, priors, context, run_dir, model_config, data.meta, settings,
-                          objects=object_entries(data.models, data.meta["obj_ids"]),
+                          objects=object_entries(data.models, data.meta["obj_ids"], object_names(cfg)),
                           data_config=data_settings(cfg.data), inference=inference, seed=cfg.seed)
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))

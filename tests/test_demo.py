@@ -3,7 +3,7 @@
 import numpy as np
 
 from ssd6d.data.bop import load_frames, read_results_csv
-from ssd6d.demo import DEMO_NAMES, demo_config, run_demo
+from ssd6d.demo import demo_config, run_demo
 from ssd6d.model.checkpoint import read_checkpoint
 
 TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val_every=4", "train.log_every=2",
@@ -33,11 +33,14 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     np.testing.assert_allclose(frames[0].K, trained_K * np.array([[4.0], [4.0], [1.0]]), rtol=1e-4)
     overlays = sorted(p.name for p in (tmp_path / "overlays").glob("*.png"))
     assert overlays == [f"{f.scene_id:06d}_{f.im_id:06d}.png" for f in frames]
+    names = {1: "ape", 9: "duck", 11: "glue"}  # conf/dataset/demo.yaml's, which the checkpoint stores
+    objects = read_checkpoint(tmp_path / "checkpoints" / "best.pt")["objects"]
+    assert {entry["obj_id"]: entry["name"] for entry in objects} == names
     estimates = read_results_csv(tmp_path / "results.csv")
     assert len(estimates) == 4  # top_k 2 per image at threshold 0: the untrained net still detects
-    assert {e.obj_id for e in estimates} <= set(DEMO_NAMES)
+    assert {e.obj_id for e in estimates} <= set(names)
     assert (tmp_path / "eval" / "metrics.md").read_text() == report["markdown"]
-    assert set(report["paper"]) <= set(DEMO_NAMES.values())
+    assert set(report["paper"]) <= set(names.values())
     assert (tmp_path / "eval" / "plots" / "f1_vs_threshold.png").is_file()
     # the stage report of every valid target of the test scenes
     assert (tmp_path / "eval" / "stages.md").is_file() and (tmp_path / "eval" / "stage_recall.png").is_file()

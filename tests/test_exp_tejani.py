@@ -8,6 +8,7 @@ import trimesh
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
+from training.toy_bop import write_kinect_camera
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import object_model_from_mesh, write_models
@@ -23,11 +24,12 @@ def compose_train(overrides):
 
 @pytest.fixture(scope="module")
 def icmi_standin(tmp_path_factory):
-    """An IC-MI-shaped BOP root: models/ with objects 1..6 (small boxes of different sizes), no images."""
+    """An IC-MI-shaped BOP root: models/ with objects 1..6 (small boxes of different sizes) and camera.json, no
+    images."""
     root = tmp_path_factory.mktemp("bop") / "icmi"
     boxes = {i: trimesh.creation.box(extents=(0.04 + 0.01 * i, 0.05, 0.03)) for i in TEJANI_OBJECTS}
     write_models(root, {i: object_model_from_mesh(i, mesh) for i, mesh in boxes.items()})
-    return root
+    return write_kinect_camera(root)
 
 
 def test_tejani_is_the_linemod_setting_on_the_six_icmi_objects(icmi_standin):
@@ -39,7 +41,8 @@ def test_tejani_is_the_linemod_setting_on_the_six_icmi_objects(icmi_standin):
     assert cfg.train.steps == linemod.train.steps == 100000
     # only the objects and the test split differ from +exp=linemod
     differing = {key for key in cfg if OmegaConf.select(cfg, key) != OmegaConf.select(linemod, key)}
-    assert differing == {"data", "test", "infer"}
+    assert differing == {"dataset", "data", "test", "infer"}
+    assert cfg.dataset.name == "icmi" and linemod.dataset.name == "lm"  # conf/dataset/
     assert {k for k in cfg.data if cfg.data[k] != linemod.data[k]} == {"obj_ids"}
     # tested after training on IC-MI's real test scenes, decoded as +exp=lmo's (the labels are ray-relative)
     assert cfg.test.root == str(icmi_standin) and cfg.test.split == "test"

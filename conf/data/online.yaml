@@ -11,8 +11,10 @@ batches: online          # where the training batches come from, named by the gr
 folder: null             # null = online; see data=pregenerated
 workers: 0               # render processes for pre-generation
 background_dir: null     # a folder of photos (MS COCO in the paper); null = scikit-image's photographs
-width: 640               # render size (LM-O's Kinect, its intrinsics scaled), then resized to image_size
+width: 640               # render size: the dataset's camera scaled to it, then resized to image_size
 height: 480
+camera: null             # the dataset's camera (ssd6d.data.camera): null = <root>/camera.json; a camera.json path
+                         # (relative to root), or its fields {fx: .., fy: .., cx: .., cy: .., width: .., height: ..}
 tiles: 1                 # n > 1: render only the centre tile of that camera's n x n grid (ssd6d.infer.tiles):
                          # objects fill more of the network input; detection cuts test images into the same tiles
 box: whole               # instance boxes of the whole object (BOP bbox_obj, clipped to the image), which the

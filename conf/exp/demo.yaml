@@ -6,6 +6,7 @@
 # a head that sees each box (model.box_pose). docs/view_accuracy.md: what each of these choices did to the
 # validation view accuracy at the same budget.
 defaults:
+  - /dataset: demo       # the three LM-O models shipped in ssd6d/assets (conf/dataset/demo.yaml)
   - override /model: lite0
   - override /optim: adam_cosine
 
@@ -16,8 +17,6 @@ views:
   inplane_step_deg: 15.0
 
 data:
-  root: ${ssd6d_demo_root:}
-  obj_ids: [1, 9, 11]    # ape, duck, glue (symmetric): in LM-O and in the shipped demo models
   val_images: 48         # full 3D renders (training batches are composed from the view bank)
   width: 160
   height: 120

@@ -6,16 +6,16 @@
 # python -m ssd6d.evaluate.
 defaults:
   - linemod
+  - override /dataset: lmo               # LM-O's eight objects, its camera and test split (conf/dataset/lmo.yaml)
 
 data:
-  obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]   # ape, can, cat, driller, duck, eggbox, glue, holepuncher
   scene:
     max_objects: 6                       # LM-O scenes are cluttered: up to 8 objects occlude each other
     min_visib_fract: 0.1
 
 test:
   root: ${data.root}
-  split: test
+  split: ${dataset.test_split}
 
 infer:                   # the test stage's decoding (conf/infer/), stored in the checkpoint
   score_threshold: 0.3

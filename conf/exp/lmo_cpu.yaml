@@ -9,6 +9,7 @@
 # boxes of the whole objects (data.box: whole, the default). Resumable: resume=<run dir>.
 # docs/lmo_cpu.md: the shipped checkpoint (ssd6d/assets/checkpoints/lmo.pt), its curves and real-frame scores.
 defaults:
+  - /dataset: lmo         # LM-O's eight objects, its camera and test split (conf/dataset/lmo.yaml)
   - override /model: lite0
   - override /optim: adam_cosine
 
@@ -17,10 +18,8 @@ views:
   inplane_step_deg: 15.0  # -45..45: 7 bins
 
 data:
-  root: ???
-  obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]   # ape, can, cat, driller, duck, eggbox, glue, holepuncher
   val_images: 64
-  width: 640              # LM-O's Kinect (the dataset's camera.json K) ...
+  width: 640              # LM-O's Kinect (the dataset's camera.json, conf/dataset/lmo.yaml) ...
   height: 480
   tiles: 3                # ... of which the centre 320 x 240 tile of a 3 x 3 grid is rendered, resized to 256 x 256:
                           # objects twice the size in the network input; detection tiles test images the same way
@@ -65,7 +64,7 @@ train:
 
 test:
   root: ${data.root}
-  split: test
+  split: ${dataset.test_split}
 
 infer:                 # the test stage's decoding (conf/infer/), stored in the checkpoint
   score_threshold: 0.1 # a floor, not an operating point: it keeps 99 % of the true positives on held-out

@@ -6,14 +6,11 @@
 # "IC-MI") holds models/ (models_info.json, obj_000001.ply .. obj_000006.ply, millimetres) and test/.
 defaults:
   - linemod
-
-data:
-  root: '${ssd6d_required:"the folder of the BOP dataset IC-MI (Tejani et al.), data.root=/path/to/bop/icmi, with models/models_info.json, models/obj_000001.ply .. obj_000006.ply and test/<scene>/ (bop.felk.cvut.cz/datasets)"}'
-  obj_ids: [1, 2, 3, 4, 5, 6]   # camera, coffee cup, joystick, juice carton, milk, shampoo
+  - override /dataset: icmi     # IC-MI's six objects, its camera and test split (conf/dataset/icmi.yaml)
 
 test:
   root: ${data.root}
-  split: test
+  split: ${dataset.test_split}
 
 infer:                   # the test stage's decoding (conf/infer/), stored in the checkpoint; as +exp=lmo
   score_threshold: 0.3

@@ -31,6 +31,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ssd6d.data.bop import GtInstance, ObjectModel, load_frames
+from ssd6d.data.camera import scale_intrinsics
 from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.data.synth import SceneGenerator
 from ssd6d.geometry.rotation import nearest_rotation, ray_relative_rotation
@@ -132,7 +133,7 @@ def _resize_sample(image: torch.Tensor, K: np.ndarray, image_size: int | None):
     if image_size is None or (h == w == image_size):
         return image, np.asarray(K, dtype=np.float64), (1.0, 1.0)
     sx, sy = image_size / w, image_size / h
-    K = np.diag([sx, sy, 1.0]) @ np.asarray(K, dtype=np.float64)
+    K = scale_intrinsics(K, sx, sy)
     return resize_to_network_input(image, image_size), K, (sx, sy)
 
 

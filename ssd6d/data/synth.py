@@ -32,6 +32,7 @@ import trimesh
 
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
+from ssd6d.data.camera import scale_intrinsics
 from ssd6d.data.textures import procedural_textures
 from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.camera import backproject_points, project_points, transform_points
@@ -39,14 +40,15 @@ from ssd6d.geometry.rotation import nearest_view_inplane, ray_rotation, rotation
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.io import write_atomic
 
-# LM-O's Kinect: the default camera, its focal length scaled with the image width.
+# LM-O's Kinect (its camera.json): the camera of a SceneGenerator given none. Training gives the dataset's
+# own (ssd6d.data.camera.training_intrinsics).
 KINECT_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 KINECT_WIDTH, KINECT_HEIGHT = 640, 480
 
 
 def scaled_kinect_K(width: int, height: int) -> np.ndarray:
     """The LM-O Kinect intrinsics scaled to ``width x height`` (principal point at the same relative place)."""
-    return KINECT_K * np.array([[width / KINECT_WIDTH], [height / KINECT_HEIGHT], [1.0]])
+    return scale_intrinsics(KINECT_K, width / KINECT_WIDTH, height / KINECT_HEIGHT)
 
 
 def check_counts_and_distances(min_objects: int, max_objects: int, distance_range: tuple[float, float]) -> None:

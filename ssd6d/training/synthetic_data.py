@@ -31,9 +31,10 @@ from torch.utils.data import Dataset
 
 from ssd6d.data.backgrounds import BackgroundPool, background_tensor
 from ssd6d.data.bop import load_models, load_models_info
+from ssd6d.data.camera import scale_intrinsics, training_intrinsics
 from ssd6d.data.compose import CompositionConfig, SceneComposer
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, check_box_kind
-from ssd6d.data.synth import SceneConfig, SceneGenerator, scaled_kinect_K, write_synthetic_dataset
+from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer.tiles import tile_windows
 from ssd6d.render.view_bank import ViewBank, ViewBankConfig, load_or_render_view_bank
@@ -121,6 +122,9 @@ class SyntheticTrainingData:
         folder: None renders online; a path writes (or completes) a BOP dataset there and reads it.
         workers: render processes when pre-generating ``folder``.
         background_dir: folder of background photos (None = scikit-image's photographs).
+        width, height: the render size; the dataset's camera is scaled to it.
+        camera: the dataset's camera (``ssd6d.data.camera.dataset_camera``): None = ``root/camera.json``, a
+            camera.json path (relative to ``root`` unless absolute), or its fields (fx, fy, cx, cy, width, height).
         tiles: n > 1 renders only the centre tile of the ``width`` x ``height`` camera's n x n grid
             (``ssd6d.infer.tiles``): the same focal lengths on a crop, so objects fill more of the network
             input; detection then cuts test images into the same tiles (the checkpoint's meta ``tiles``).
@@ -157,6 +161,7 @@ class SyntheticTrainingData:
         compose: dict | None = None,
         box: str = "whole",
         batches: str | None = None,
+        camera: str | Path | dict | None = None,
     ):
         self.batches = batch_source(batches, compose, folder)
         if self.batches != "composed" and compose is not None:
@@ -175,7 +180,8 @@ class SyntheticTrainingData:
         if "distance_range" in scene:
             scene["distance_range"] = tuple(scene["distance_range"])
         views = ViewConfig.of(views)
-        K, render_size = centre_tile_camera(scaled_kinect_K(width, height), width, height, tiles)
+        camera_K = training_intrinsics(self.root, camera, width, height)  # the whole camera, at width x height
+        K, render_size = centre_tile_camera(camera_K, width, height, tiles)
         config = SceneConfig(width=render_size[0], height=render_size[1], views=views, **scene)
         models = load_models(self.root, obj_ids=self.obj_ids)
         self.models, self.scene_config, self.background_dir = models, config, background_dir
@@ -186,7 +192,7 @@ class SyntheticTrainingData:
         self.meta = {
             "obj_ids": self.obj_ids, **views.to_meta(), "image_size": image_size,
             # the whole camera (detection scales it to each image, then cuts the tiles)
-            "K": scaled_kinect_K(width, height).tolist(), "width": width, "height": height, "tiles": tiles,
+            "K": camera_K.tolist(), "width": width, "height": height, "tiles": tiles,
             "dataset_root": str(self.root), "box": self.box,
         }
 
@@ -218,7 +224,7 @@ class SyntheticTrainingData:
         """The ``SceneComposer`` of these objects at the network input size, with the training K scaled
         to it (as the validation renders are resized)."""
         scene, S = self.scene_config, self.image_size
-        K = np.diag([S / scene.width, S / scene.height, 1.0]) @ self.generator.K
+        K = scale_intrinsics(self.generator.K, S / scene.width, S / scene.height)
         config = CompositionConfig(
             image_size=S, min_objects=scene.min_objects, max_objects=scene.max_objects,
             distance_range=scene.distance_range, border_margin=scene.border_margin,

@@ -17,7 +17,7 @@ from ssd6d.model.checkpoint import read_checkpoint
 from ssd6d.train import train
 from ssd6d.training.loop import NonFiniteLossError, NonFiniteWeightsError, Trainer
 from training.test_loop import make_trainer
-from training.toy_bop import TINY_OVERRIDES
+from training.toy_bop import TINY_OVERRIDES, write_kinect_camera
 
 ETA_MIN = 3.0e-6  # conf/optim/adam_cosine.yaml
 
@@ -108,6 +108,7 @@ def test_resume_on_other_meshes_under_the_same_ids_stops(adam_run, tmp_path):
     bigger_box, cone = trimesh.creation.box(extents=(0.1, 0.05, 0.03)), trimesh.creation.cone(0.03, 0.08)
     other_root = tmp_path / "other_bop"
     write_models(other_root, {3: object_model_from_mesh(3, bigger_box), 7: object_model_from_mesh(7, cone)})
+    write_kinect_camera(other_root)
     with pytest.raises(ValueError, match=r"objects\.3\.diameter: 0\.09\d* in the checkpoint, 0\.11\d* configured"):
         train_run(tmp_path / "resumed", other_root, f"resume={adam_run}")
 

@@ -1,11 +1,15 @@
 """ssd6d.training.synthetic_data: early checks of the root and ids, labels config, online vs pre-generated."""
 
+import shutil
+
+import cv2
 import numpy as np
 import pytest
 import torch
 import trimesh
 
 from ssd6d.data.synth import scaled_kinect_K
+from ssd6d.io import write_camera_json
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches, LoaderBatches
 from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects
 
@@ -81,3 +85,50 @@ def test_tiles_render_the_centre_tile_of_the_camera_and_meta_keeps_the_camera(to
     scene = data.generator.generate(0, 0)
     assert scene.rgb.shape == (48, 64, 3)
     assert SyntheticTrainingData(toy_root, obj_ids=[7], **TINY).meta["tiles"] == 1
+
+
+# a camera that is not the Kinect: fx = fy = 400 at 320 x 240 (the Kinect's fx is 572 at 640 x 480)
+FX400_K = np.array([[400.0, 0.0, 150.0], [0.0, 400.0, 110.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def fx400_root(toy_root, tmp_path_factory):
+    """The toy root with another camera.json: FX400_K for 320 x 240 images."""
+    root = shutil.copytree(toy_root, tmp_path_factory.mktemp("fx400") / "bop")
+    write_camera_json(root / "camera.json", FX400_K, 320, 240)
+    return root
+
+
+def test_training_renders_with_the_datasets_camera_scaled_to_the_render_size(fx400_root):
+    data = SyntheticTrainingData(fx400_root, **dict(TINY, width=128, height=96, image_size=64))
+    # 320 x 240 -> 128 x 96: every entry times 0.4, by hand
+    expected = np.array([[160.0, 0.0, 60.0], [0.0, 160.0, 44.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(data.meta["K"], expected, rtol=1e-12)  # what the checkpoint stores
+    np.testing.assert_allclose(data.generator.K, expected, rtol=1e-12)
+    sample = data.val_dataset()[0]
+    np.testing.assert_allclose(sample["K"].numpy(), np.diag([64 / 128, 64 / 96, 1.0]) @ expected, rtol=1e-6)
+    # the rendered boxes are those of the meshes projected with this camera (cv2), not with the Kinect's
+    checked = 0
+    for seed in range(6):
+        for inst in data.generator.generate(seed, 0).instances:
+            vertices = np.asarray(data.models[inst.obj_id].mesh.vertices)
+            uv = cv2.projectPoints(vertices, cv2.Rodrigues(inst.R)[0], inst.t, expected, None)[0].reshape(-1, 2)
+            box = np.concatenate([uv.min(0), uv.max(0)])
+            if (box[:2] > 0).all() and (box[2:] < [128, 96]).all():  # wholly in the image: not clipped
+                # within the pixel grid's rounding and a cone's thin tip; the Kinect's camera: boxes 1.43 x as large
+                np.testing.assert_allclose(inst.bbox_obj, box, atol=2.5)
+                checked += 1
+    assert checked >= 3
+
+
+def test_the_camera_setting_gives_the_camera_and_a_missing_camera_json_is_named(fx400_root, toy_root, tmp_path):
+    fields = {"fx": 400.0, "fy": 400.0, "cx": 150.0, "cy": 110.0, "width": 320, "height": 240}
+    given = SyntheticTrainingData(toy_root, **TINY, camera=fields)  # toy_root's own camera.json is the Kinect's
+    np.testing.assert_allclose(given.meta["K"], SyntheticTrainingData(fx400_root, **TINY).meta["K"], rtol=1e-12)
+    named = SyntheticTrainingData(toy_root, **TINY, camera=fx400_root / "camera.json")
+    np.testing.assert_allclose(named.meta["K"], given.meta["K"], rtol=1e-12)
+    bare = shutil.copytree(toy_root, tmp_path / "bare")
+    (bare / "camera.json").unlink()
+    with pytest.raises(FileNotFoundError, match=rf"{bare / 'camera.json'} not found: training renders with the "
+                                                r"dataset's camera; give data.camera="):
+        SyntheticTrainingData(bare, **TINY)

@@ -11,6 +11,8 @@ import trimesh
 from torch.utils.data import Dataset
 
 from ssd6d.data.bop import object_model_from_mesh, write_models
+from ssd6d.data.synth import KINECT_HEIGHT, KINECT_K, KINECT_WIDTH
+from ssd6d.io import write_camera_json
 
 
 def _coloured(mesh: trimesh.Trimesh, rgb) -> trimesh.Trimesh:
@@ -19,10 +21,18 @@ def _coloured(mesh: trimesh.Trimesh, rgb) -> trimesh.Trimesh:
 
 
 def write_toy_bop_root(root: Path) -> Path:
-    """``root/models`` with object 3 (a red box) and object 7 (a green cone), metres in, millimetres on disk."""
+    """``root/models`` with object 3 (a red box) and object 7 (a green cone), metres in, millimetres on disk,
+    and ``root/camera.json``: LM-O's Kinect at 640 x 480 (``write_kinect_camera``)."""
     box = _coloured(trimesh.creation.box(extents=(0.08, 0.05, 0.03)), (200, 40, 40))
     cone = _coloured(trimesh.creation.cone(radius=0.03, height=0.08, sections=16), (40, 200, 40))
     write_models(root, {3: object_model_from_mesh(3, box), 7: object_model_from_mesh(7, cone)})
+    return write_kinect_camera(root)
+
+
+def write_kinect_camera(root: Path) -> Path:
+    """``root/camera.json`` of LM-O's Kinect (``ssd6d.data.synth.KINECT_K``, 640 x 480), the camera training
+    renders with; returns ``root``."""
+    write_camera_json(root / "camera.json", KINECT_K, KINECT_WIDTH, KINECT_HEIGHT)
     return root
 
 

@@ -1,0 +1,56 @@
+"""The training camera (``ssd6d.data.camera``): a dataset's camera.json or fields, scaled to the render size."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssd6d.assets import LMO_DEMO_ROOT, LMO_FRAMES_ROOT
+from ssd6d.data.camera import dataset_camera, scale_intrinsics, training_intrinsics
+from ssd6d.data.synth import KINECT_K, scaled_kinect_K
+from ssd6d.io import read_camera_json, write_camera_json
+
+
+def test_scaling_moves_the_principal_point_with_the_image():
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 490.0, 240.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(scale_intrinsics(K, 0.25, 0.5), [[125, 0, 80], [0, 245, 120], [0, 0, 1]])
+    # the same as resizing the image: a pixel at (u, v) lands at (u sx, v sy)
+    point = np.array([0.1, -0.05, 0.8])
+    uv = (K @ point)[:2] / point[2]
+    uv_scaled = (scale_intrinsics(K, 0.25, 0.5) @ point)[:2] / point[2]
+    np.testing.assert_allclose(uv_scaled, uv * [0.25, 0.5])
+
+
+@pytest.mark.parametrize("root", [LMO_DEMO_ROOT, LMO_FRAMES_ROOT, os.environ.get("SSD6D_LMO_DIR")])
+def test_lmo_camera_json_is_the_kinect_the_shipped_checkpoint_trained_with(root):
+    """LM-O's camera.json gives exactly the K training used before it was read (KINECT_K), at every size, so
+    the shipped recipe renders the same scenes."""
+    if root is None:
+        pytest.skip("SSD6D_LMO_DIR is not set (point it at ../shared/data/lmo)")
+    K, width, height = dataset_camera(Path(root))
+    assert (width, height) == (640, 480) and np.array_equal(K, KINECT_K)
+    for size in [(640, 480), (160, 120), (64, 48), (128, 96)]:
+        assert np.array_equal(training_intrinsics(Path(root), None, *size), scaled_kinect_K(*size))
+
+
+def test_a_camera_is_a_file_relative_to_the_root_an_absolute_one_or_its_fields(tmp_path):
+    K = np.array([[400.0, 0.0, 150.0], [0.0, 410.0, 110.0], [0.0, 0.0, 1.0]])
+    write_camera_json(tmp_path / "camera_primesense.json", K, 320, 240)
+    assert read_camera_json(tmp_path / "camera_primesense.json")[1:] == (320, 240)
+    relative = dataset_camera(tmp_path, "camera_primesense.json")
+    absolute = dataset_camera(tmp_path / "elsewhere", tmp_path / "camera_primesense.json")
+    fields = dataset_camera(tmp_path, {"fx": 400, "fy": 410, "cx": 150, "cy": 110, "width": 320, "height": 240})
+    for K_got, width, height in (relative, absolute, fields):
+        assert np.array_equal(K_got, K) and (width, height) == (320, 240)
+    np.testing.assert_allclose(training_intrinsics(tmp_path, "camera_primesense.json", 640, 480),
+                               [[800, 0, 300], [0, 820, 220], [0, 0, 1]])
+
+
+def test_a_missing_or_malformed_camera_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match=rf"{tmp_path / 'camera.json'} not found: .*data\.camera="):
+        dataset_camera(tmp_path)
+    with pytest.raises(ValueError, match=r"data\.camera=\{'fx': 400, 'fy': 400\}: the key 'cx' is missing"):
+        dataset_camera(tmp_path, {"fx": 400, "fy": 400})
+    with pytest.raises(ValueError, match="fx, fy must be positive"):
+        dataset_camera(tmp_path, {"fx": -1, "fy": 400, "cx": 1, "cy": 1, "width": 2, "height": 2})
