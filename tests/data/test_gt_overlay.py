@@ -4,7 +4,7 @@ import numpy as np
 import skimage.io
 import skimage.util
 
-from ssd6d.render.overlay_lmo import render_lmo_overlay
+from ssd6d.data.gt_overlay import render_lmo_overlay
 
 
 def test_lmo_overlay_changes_only_object_pixels(lmo_dir):
