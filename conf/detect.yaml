@@ -6,6 +6,7 @@
 defaults:
   - infer: default       # thresholds, NMS, pool size (every setting: conf/infer/default.yaml)
   - refine: none         # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
+  - paths: default       # the cache folder (conf/paths/)
   - _self_                 # (every setting: conf/refine/base.yaml, e.g. refine.rgb.n_rounds=4)
 
 checkpoint: ???          # an ssd6d checkpoint (.pt) from python -m ssd6d.train, or the name of one shipped

@@ -6,6 +6,7 @@
 defaults:
   - infer: default
   - refine: none
+  - paths: default
   - _self_
 
 checkpoint: ???          # an ssd6d checkpoint (.pt) or the name of a shipped one (lmo)

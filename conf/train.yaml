@@ -16,6 +16,7 @@ defaults:
   - augment: photometric
   - infer: default    # the test stage's decoding: thresholds, NMS, pool size (conf/infer/)
   - refine: rgb       # the test stage's refinement and verification (conf/refine/)
+  - paths: default    # the cache folder of view banks, reference tables and templates (conf/paths/)
   - _self_
 
 seed: 0

@@ -125,11 +125,13 @@ def typed_keys(overrides) -> set[str]:
 def typed_settings(configured: DictConfig, group: str, typed: set[str]) -> dict:
     """The ``group`` settings ("infer" or "refine") the command line typed, as a partial mapping of their
     configured values (``infer.top_k=5`` -> ``{"top_k": 5}``); selecting the refine group (``refine=rgb``) types
-    its mode."""
+    its mode, and the cache folder (``paths.cache_dir``, which both groups' cache_dir name) types theirs."""
     given = {}
     for key in sorted(typed):
         if key == group == "refine":
             key = "refine.mode"
+        if key == "paths.cache_dir":
+            key = f"{group}.cache_dir"
         if key.startswith(f"{group}."):
             *parents, name = key.removeprefix(f"{group}.").split(".")
             node = given

@@ -2,7 +2,7 @@
 
 Every output (checkpoints, caches, result CSVs, datasets, pictures) is written to a temporary name in
 its folder and renamed when complete, so a reader sees the old file or the whole new one, never a part.
-Readers raise ``ValueError`` naming the file and what was expected. Images are (H, W, 3) uint8 RGB here;
+``cache_file`` names a file in the cache folder (``CACHE_DIR``). Readers raise ``ValueError`` naming the file and what was expected. Images are (H, W, 3) uint8 RGB here;
 ``read_depth_png`` returns a depth PNG's raw values, ``read_depth_metres`` converts them with BOP's depth scale
 (value * depth_scale = millimetres), the one place a depth image becomes metres. Units: BOP camera.json is pixels.
 """
@@ -20,6 +20,15 @@ import numpy as np
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 MM_PER_M = 1000.0  # BOP files are in millimetres, the code in metres
+# Where rendered view banks, reference tables and refinement templates are kept, each named by a hash of what
+# it was built from. conf/paths/default.yaml repeats it for the CLIs (paths.cache_dir; a test keeps them equal).
+CACHE_DIR = "~/.cache/ssd6d"
+
+
+def cache_file(cache_dir: str | Path | None, name: str) -> Path | None:
+    """The path of the cached file ``name`` in ``cache_dir`` (``~`` expanded); None when ``cache_dir`` is None
+    (no cache: build every time). The folder is created when a file is written (``atomic_path``)."""
+    return None if cache_dir is None else Path(cache_dir).expanduser() / name
 
 
 @contextmanager

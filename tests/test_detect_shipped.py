@@ -180,6 +180,7 @@ def test_stored_settings_fill_what_was_not_typed():
     refinement = starting_refine(stored, typed("refine.rgb.n_rounds=2")[1])
     assert (refinement.mode, refinement.rgb.n_rounds, refinement.rgb.n_iters) == ("rgb", 2, 4)
     assert refinement.rgb.prior_sigma == (0.3,) * 6
+    assert typed("paths.cache_dir=/scratch") == ({"cache_dir": "/scratch"}, {"cache_dir": "/scratch"})
 
 
 def test_a_checkpoint_detects_with_its_stored_settings_unless_told_otherwise(setup, tmp_path):

@@ -14,12 +14,14 @@ import inspect
 from pathlib import Path
 
 import pytest
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.augment import PhotometricAugment
 from ssd6d.data.compose import CompositionConfig
 from ssd6d.data.synth import SceneConfig
+from ssd6d.io import CACHE_DIR, cache_file
 from ssd6d.render.view_bank import ViewBankConfig
 from ssd6d.training.loop import TrainSettings
 
@@ -76,3 +78,18 @@ def test_yaml_defaults_equal_the_python_defaults(path, section, owner, complete)
     if complete:
         assert sorted(python.keys() - yaml.keys()) == [], f"{path} {section} lacks settings of {owner.__name__}"
         assert sorted(yaml.keys() - python.keys()) == [], f"{path} {section} has keys {owner.__name__} lacks"
+
+
+def test_one_cache_folder():
+    """conf/paths/ holds the CLIs' cache folder, equal to the API's (ssd6d.io.CACHE_DIR); every group that caches
+    names it, so paths.cache_dir=... moves every cache."""
+    assert OmegaConf.load(Path(CONF_DIR) / "paths/default.yaml").cache_dir == CACHE_DIR
+    for path, section in (("infer/default.yaml", None), ("refine/base.yaml", None), ("data/composed.yaml", "compose")):
+        assert yaml_section(path, section)["cache_dir"] == "${paths.cache_dir}", path
+    assert cache_file(None, "x.pt") is None
+    assert cache_file("~/c", "x.pt") == Path("~/c/x.pt").expanduser()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        moved = compose("train", overrides=["paths.cache_dir=/scratch/c"])
+        defaults = compose("detect", overrides=["checkpoint=x", "input=y"])
+    assert moved.data.compose.cache_dir == moved.infer.cache_dir == moved.refine.cache_dir == "/scratch/c"
+    assert defaults.infer.cache_dir == defaults.refine.cache_dir == CACHE_DIR

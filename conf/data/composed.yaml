@@ -15,7 +15,7 @@ compose:
   num_lights: 4            # random lightings rendered per view
   max_lights: 1            # directional lights in each lighting: 1..max_lights (up to 4), random colours
   material_jitter: false   # a random glossiness (metallic, roughness) per lighting
-  cache_dir: ~/.cache/ssd6d  # banks are cached by a hash of the meshes and these settings; null = no cache
+  cache_dir: ${paths.cache_dir}  # banks are cached by a hash of the meshes and these settings (conf/paths/)
   workers: 2               # spawn-started processes rendering the bank (0 = in this process)
   instance_gain_jitter: 0.3  # each object's colours times a gain in [0.7, 1.3] (light varies per object)
   background_color_jitter: 0.3  # each background's gain and contrast in [0.7, 1.3], a tint of a third of that

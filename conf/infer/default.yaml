@@ -13,4 +13,4 @@ off_axis: true           # networks are trained on ray-relative labels; false on
                          # checkpoints trained on on-axis labels
 box_fit_iterations: 3    # rounds of the box -> translation fit
 z_ref: 0.5               # metres: the reference boxes' render distance (the paper's z_r)
-cache_dir: ~/.cache/ssd6d   # reference tables; null = no cache
+cache_dir: ${paths.cache_dir}  # reference tables (conf/paths/; null = no cache)

@@ -10,7 +10,7 @@ preselect: 0             # refine only the k best-verified hypotheses of each po
 preselect_depth_step: 0.05  # their verification at the best depth of 1 +- depth_search in these steps
 edge_sigma: 1.0
 max_depth_jump: 0.01
-cache_dir: ~/.cache/ssd6d  # contour/surface templates (null = no cache)
+cache_dir: ${paths.cache_dir}  # contour/surface templates (conf/paths/; null = no cache)
 templates:               # per-view contour and surface samples of each mesh, rendered once and cached
   view_level: 3          # full icosphere: 642 directions
   size: 192

@@ -7,10 +7,9 @@ from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detection
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.detector import Detector, PoseDecoder, object_view_mask
 from ssd6d.infer.pool import HypothesisPool, hypothesis_pool
-from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR, ReferenceTable
+from ssd6d.infer.reference_table import ReferenceTable
 
 __all__ = [
-    "DEFAULT_CACHE_DIR",
     "BoxDetections",
     "DecoderConfig",
     "Detections",

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR
+from ssd6d.io import CACHE_DIR
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class DecoderConfig:
     off_axis: bool = True
     box_fit_iterations: int = 3
     z_ref: float = 0.5
-    cache_dir: str | None = str(DEFAULT_CACHE_DIR)
+    cache_dir: str | None = CACHE_DIR
 
     def __post_init__(self):
         if isinstance(self.score_threshold, (list, tuple)):

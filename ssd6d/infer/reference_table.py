@@ -27,9 +27,8 @@ from torch import Tensor
 
 from ssd6d.geometry.box_translation import reference_boxes
 from ssd6d.geometry.rotation import rotation_from_view_inplane
-from ssd6d.io import atomic_path
+from ssd6d.io import CACHE_DIR, atomic_path, cache_file
 
-DEFAULT_CACHE_DIR = Path("~/.cache/ssd6d")
 # Bump when the stored content or its computation changes, so old cache files are not read.
 _CACHE_FORMAT = 2
 
@@ -58,21 +57,16 @@ class ReferenceTable:
         views: Tensor,
         inplanes: Tensor,
         z_ref: float = 0.5,
-        cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
+        cache_dir: str | Path | None = CACHE_DIR,
     ) -> ReferenceTable:
         """The table of mesh ``vertices`` (N, 3) metres, read from ``cache_dir`` when it was built before
         (``cache_dir=None``: no cache). Raises ValueError for malformed inputs."""
         vertices = torch.as_tensor(np.asarray(vertices, dtype=np.float64))
         _check_configuration(vertices, views, inplanes)
         views, inplanes = views.double(), inplanes.double()
-        path = None
-        if cache_dir is not None:
-            path = (
-                Path(cache_dir).expanduser()
-                / f"reference_table_{table_key(vertices, views, inplanes, z_ref)}.pt"
-            )
-            if path.is_file():
-                return cls._load(path)
+        path = cache_file(cache_dir, f"reference_table_{table_key(vertices, views, inplanes, z_ref)}.pt")
+        if path is not None and path.is_file():
+            return cls._load(path)
         rotations = rotation_from_view_inplane(views[:, None, :], inplanes[None, :])  # (V, R, 3, 3)
         hull = _hull_vertices(vertices)
         ref = reference_boxes(hull, rotations.reshape(-1, 3, 3), z_ref)

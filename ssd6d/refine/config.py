@@ -11,7 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from ssd6d.refine.templates import DEFAULT_CACHE_DIR, TemplateConfig
+from ssd6d.io import CACHE_DIR
+from ssd6d.refine.templates import TemplateConfig
 
 REFINE_MODES = ("none", "rgb", "rgbd")
 VERIFY_MODES = ("rgb", "rgbd")
@@ -99,7 +100,7 @@ class RefineConfig:
     preselect_depth_step: float = 0.05
     edge_sigma: float = 1.0
     max_depth_jump: float = 0.01
-    cache_dir: str | None = str(DEFAULT_CACHE_DIR)
+    cache_dir: str | None = CACHE_DIR
     templates: TemplateConfig = field(default_factory=TemplateConfig)
     rgb: RgbRefineConfig = field(default_factory=RgbRefineConfig)
     rgbd: RgbdRefineConfig = field(default_factory=RgbdRefineConfig)

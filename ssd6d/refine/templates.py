@@ -37,8 +37,7 @@ from torch import Tensor
 from ssd6d.geometry.camera import backproject_points
 from ssd6d.geometry.rotation import lookat_rotation
 from ssd6d.geometry.views import view_sphere
-from ssd6d.infer.reference_table import DEFAULT_CACHE_DIR
-from ssd6d.io import write_atomic
+from ssd6d.io import CACHE_DIR, cache_file, write_atomic
 from ssd6d.refine.hypotheses import contour_samples, lift_to_model, render_hypotheses, sample_pixels
 
 _CACHE_FORMAT = 1  # bump when the stored content or its computation changes
@@ -114,13 +113,13 @@ class Templates:
         cls,
         meshes: Mapping[int, trimesh.Trimesh],
         config: TemplateConfig = TemplateConfig(),
-        cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
+        cache_dir: str | Path | None = CACHE_DIR,
     ) -> Templates:
         """Templates of ``meshes`` ({obj_id: mesh}, metres), read from ``cache_dir`` where built before
         (None: no cache). Rendering happens only for meshes not in the cache."""
         objects, missing = {}, {}
         for obj_id, mesh in meshes.items():
-            path = None if cache_dir is None else Path(cache_dir).expanduser() / f"templates_{template_key(mesh, config)}.pt"
+            path = cache_file(cache_dir, f"templates_{template_key(mesh, config)}.pt")
             if path is not None and path.is_file():
                 objects[obj_id] = ObjectTemplates.load(path)
             else:

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from ssd6d.geometry.rotation import rotation_from_view_inplane
 from ssd6d.geometry.views import view_sphere
-from ssd6d.io import atomic_path
+from ssd6d.io import CACHE_DIR, atomic_path, cache_file
 
 _CACHE_FORMAT = 2
 CROP_MARGIN_PX = 1.5  # the bounding sphere's image stays this far inside the crop
@@ -199,19 +199,17 @@ def render_view_bank(meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig,
 
 
 def load_or_render_view_bank(
-    meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, cache_dir: str | Path | None = "~/.cache/ssd6d",
+    meshes: dict[int, trimesh.Trimesh], config: ViewBankConfig, cache_dir: str | Path | None = CACHE_DIR,
     progress: bool = True, workers: int = 0,
 ) -> ViewBank:
     """The bank of ``meshes`` under ``config``, read from ``cache_dir`` when cached there, else rendered
     (``workers`` processes, see ``render_view_bank``) and written there atomically. ``cache_dir=None``
     always renders."""
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir).expanduser() / f"view_bank_{bank_key(meshes, config)}.pt"
-        if path.is_file():
-            payload = torch.load(path, weights_only=True)
-            return ViewBank(tuple(payload["obj_ids"]), payload["views"], payload["distances"], payload["rgb"],
-                            payload["alpha"], payload["K"])
+    path = cache_file(cache_dir, f"view_bank_{bank_key(meshes, config)}.pt")
+    if path is not None and path.is_file():
+        payload = torch.load(path, weights_only=True)
+        return ViewBank(tuple(payload["obj_ids"]), payload["views"], payload["distances"], payload["rgb"],
+                        payload["alpha"], payload["K"])
     bank = render_view_bank(meshes, config, progress, workers)
     if path is not None:
         with atomic_path(path) as tmp:

@@ -14,7 +14,10 @@ from ssd6d.infer import DecoderConfig
 
 
 def group_defaults(path: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(Path(CONF_DIR) / path), resolve=False)
+    """A conf group's settings, its ``${paths.cache_dir}`` resolved with conf/paths/'s default."""
+    group = OmegaConf.create({"paths": OmegaConf.load(Path(CONF_DIR) / "paths/default.yaml"),
+                              "group": OmegaConf.load(Path(CONF_DIR) / path)})
+    return OmegaConf.to_container(group, resolve=True)["group"]
 
 
 def test_conf_infer_lists_every_decoder_setting_with_its_default():

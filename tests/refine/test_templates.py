@@ -27,7 +27,8 @@ def box():
 
 def test_conf_refine_lists_every_setting_with_the_dataclass_defaults():
     base = OmegaConf.to_container(OmegaConf.load(CONF / "base.yaml"))
-    assert RefineConfig.from_dict(base) == RefineConfig()
+    assert base.pop("cache_dir") == "${paths.cache_dir}"  # the one cache folder (tests/test_settings_twins.py)
+    assert RefineConfig.from_dict(base) == RefineConfig()  # cache_dir: its default
     assert asdict(RefineConfig.from_dict(base)) == asdict(RefineConfig())
     for mode in ("none", "rgb", "rgbd"):
         assert OmegaConf.load(CONF / f"{mode}.yaml").mode == mode
