@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +98,13 @@ def batch_source(batches: str | None, compose: dict | None, folder: str | Path |
 # ``compose`` keys that are not CompositionConfig fields: the bank's and how it is built and fed
 _BANK_AND_RUNTIME_KEYS = {"bank_view_level", "bank_distances", "crop_size", "num_lights", "max_lights",
                           "material_jitter", "cache_dir", "workers", "max_backgrounds", "prefetch"}
+
+
+def _given(settings: Mapping, *keys: str, **renamed: str) -> dict:
+    """The ``keys`` that ``settings`` sets (``renamed``: callee argument -> settings key), passed on so that an
+    unset one takes the callee's own default: one source for each (ViewBankConfig's crop_size, ...)."""
+    picked = {key: settings[key] for key in keys if key in settings}
+    return picked | {arg: settings[key] for arg, key in renamed.items() if key in settings}
 
 
 def centre_tile_camera(K: np.ndarray, width: int, height: int, tiles: int) -> tuple[np.ndarray, tuple[int, int]]:
@@ -210,14 +217,12 @@ class SyntheticTrainingData:
         level = c.get("bank_view_level")
         return ViewBankConfig(view_level=scene.views.level if level is None else level,
                               hemisphere=scene.views.hemisphere, distances=tuple(float(d) for d in distances),
-                              crop_size=c.get("crop_size", 128), num_lights=c.get("num_lights", 4),
-                              max_lights=c.get("max_lights", 1), material_jitter=c.get("material_jitter", False))
+                              **_given(c, "crop_size", "num_lights", "max_lights", "material_jitter"))
 
     def view_bank(self) -> ViewBank:
         if self._bank is None:
             self._bank = load_or_render_view_bank({i: m.mesh for i, m in self.models.items()}, self.bank_config(),
-                                                  self.compose.get("cache_dir", "~/.cache/ssd6d"),
-                                                  workers=self.compose.get("workers", 0))
+                                                  **_given(self.compose, "cache_dir", "workers"))
         return self._bank
 
     def composer(self, device: torch.device | str = "cpu") -> SceneComposer:
@@ -235,7 +240,7 @@ class SyntheticTrainingData:
                if key not in _BANK_AND_RUNTIME_KEYS},
         )
         backgrounds = background_tensor(BackgroundPool(self.background_dir), min(2 * S, 512),
-                                        self.compose.get("max_backgrounds", 256), self.seed)
+                                        seed=self.seed, **_given(self.compose, max_images="max_backgrounds"))
         return SceneComposer(self.view_bank(), self.labeler, backgrounds, torch.from_numpy(K), config, device)
 
     def train_batches(self, collate: CollateWithTargets, batch_size: int, num_workers: int = 0,
@@ -244,7 +249,7 @@ class SyntheticTrainingData:
         """The training batches, ``batches(first_step)`` (see ``ssd6d.training.batches``)."""
         if self.compose is not None:
             return ComposedBatches(self.composer(device), collate.priors, batch_size, self.seed, rank,
-                                   collate.iou_threshold, prefetch=self.compose.get("prefetch", True))
+                                   collate.iou_threshold, **_given(self.compose, "prefetch"))
         return LoaderBatches(training_loader(self.train_dataset(), collate, batch_size, num_workers, self.seed,
                                              rank, world_size))
 
