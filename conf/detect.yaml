@@ -7,6 +7,7 @@ defaults:
   - infer: default       # thresholds, NMS, pool size (every setting: conf/infer/default.yaml)
   - refine: none         # none | rgb (contour refinement) | rgbd (projective ICP, needs depth); + verification
   - paths: default       # the cache folder (conf/paths/)
+  - override hydra/output: ssd6d   # the run directory (conf/hydra/output/ssd6d.yaml)
   - _self_                 # (every setting: conf/refine/base.yaml, e.g. refine.rgb.n_rounds=4)
 
 checkpoint: ???          # an ssd6d checkpoint (.pt) from python -m ssd6d.train, or the name of one shipped
@@ -34,5 +35,3 @@ render_outlines: true    # the best poses' model outlines (needs headless OpenGL
 hydra:
   run:
     dir: ${ssd6d_writable_dir:${out_dir}}  # out_dir, checked writable before Hydra opens its log file there
-  job:
-    chdir: false

@@ -7,6 +7,7 @@ defaults:
   - infer: default
   - refine: none
   - paths: default
+  - override hydra/output: ssd6d   # the run directory (conf/hydra/output/ssd6d.yaml)
   - _self_
 
 checkpoint: ???          # an ssd6d checkpoint (.pt) or the name of a shipped one (lmo)
@@ -17,9 +18,3 @@ models_subdir: null      # the errors' models: null = models_eval/ when present 
 max_images: null         # only the first N target images (null = all)
 device: cpu
 out_dir: runs/diagnose/${now:%Y-%m-%d_%H-%M-%S}
-
-hydra:
-  run:
-    dir: ${out_dir}
-  job:
-    chdir: false

@@ -3,6 +3,7 @@
 # Scores a BOP results CSV (ssd6d's or any method's) on a BOP dataset: per-object tables (Markdown, CSV),
 # metrics.json and PNG plots in out_dir.
 defaults:
+  - override hydra/output: ssd6d   # the run directory (conf/hydra/output/ssd6d.yaml)
   - _self_
 
 dataset_root: ???        # BOP dataset root (models/ or models_eval/, <split>/<scene>/...)
@@ -15,9 +16,3 @@ targets: toolkit         # valid GT of the BOP recalls: toolkit = the inst_count
 split: test
 models_subdir: null      # null = models_eval/ when present (as BOP), else models/
 out_dir: runs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
-
-hydra:
-  run:
-    dir: ${out_dir}
-  job:
-    chdir: false

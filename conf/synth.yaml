@@ -4,6 +4,7 @@
 # views.level, then the position t, and R = R_ray(t) @ R_rel (see ssd6d/data/synth.py).
 defaults:
   - views: default
+  - override hydra/output: ssd6d   # the run directory (conf/hydra/output/ssd6d.yaml)
   - _self_
 
 dataset_root: ???        # a BOP dataset whose models/ are rendered
@@ -39,6 +40,4 @@ scene:
 
 hydra:
   run:
-    dir: runs/synth/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false
+    dir: runs/synth/${now:%Y-%m-%d_%H-%M-%S}  # out_dir is the dataset, not the run's log

@@ -17,6 +17,7 @@ defaults:
   - infer: default    # the test stage's decoding: thresholds, NMS, pool size (conf/infer/)
   - refine: rgb       # the test stage's refinement and verification (conf/refine/)
   - paths: default    # the cache folder of view banks, reference tables and templates (conf/paths/)
+  - override hydra/output: ssd6d   # the run directory (conf/hydra/output/ssd6d.yaml)
   - _self_
 
 seed: 0
@@ -49,5 +50,3 @@ hydra:
   sweep:
     dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
-  job:
-    chdir: false
