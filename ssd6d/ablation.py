@@ -17,7 +17,8 @@ says so). Everything goes to ``out_dir``: ``V{V}_R{R}_{mode}/results.csv`` and `
     python -m ssd6d.ablation checkpoint=... dataset_root=/data/bop/lmo "pool_sizes=[[1,1],[3,3]]" \\
         "refine_modes=[none,rgb]" infer.score_threshold=0.3
 
-The command line is ``key=value`` pairs (OmegaConf dotlist) over ``ABLATION_DEFAULTS``. Decoding and
+The command line is ``key=value`` pairs (OmegaConf dotlist) over ``AblationSettings``, whose defaults are
+``pool_ablation``'s too. Decoding and
 refinement start from the checkpoint's stored settings, with each ``infer.*`` / ``refine.*`` key given over them
 (``ssd6d.pipeline.starting_decoder``, ``starting_refine``: the rule of ``detect`` and the API); the pool
 sizes and modes are the ablation's own. Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
@@ -30,11 +31,13 @@ import io
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from omegaconf import OmegaConf
+from omegaconf import MISSING, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from ssd6d.data.bop import Frame, load_frames, load_targets, write_detections_json, write_results_csv
 from ssd6d.eval.report import write_report
@@ -46,22 +49,31 @@ from ssd6d.refine import REFINE_MODES, RefineConfig
 POOL_SIZES = ((1, 1), (3, 3), (12, 3))  # the top-1 pose, the paper's pool, the default (conf/infer)
 METRICS = ("VSS", "ADD", "ADD-S", "F1")
 COLUMNS = ("views", "inplanes", "pool", "refine", *METRICS, "estimates", "seconds_per_image")
-ABLATION_DEFAULTS = {
-    "checkpoint": "???",
-    "dataset_root": "???",
-    "split": "test",
-    "pool_sizes": [list(p) for p in POOL_SIZES],
-    "refine_modes": list(REFINE_MODES),
-    "infer": {},  # conf/infer/ keys over the checkpoint's stored decoding ({}: the stored one)
-    "refine": {},  # conf/refine/ keys over the checkpoint's stored refinement, run in each mode
-    "out_dir": None,  # None = runs/ablation/<time>
-    "models_subdir": "models",
-}
+
+
+@dataclass
+class AblationSettings:
+    """The command line's settings: ``pool_ablation``'s arguments of the same names, with their defaults."""
+
+    checkpoint: str = MISSING
+    dataset_root: str = MISSING
+    split: str = "test"
+    pool_sizes: list[list[int]] = field(default_factory=lambda: [list(p) for p in POOL_SIZES])
+    refine_modes: list[str] = field(default_factory=lambda: list(REFINE_MODES))
+    infer: dict[str, Any] = field(default_factory=dict)  # conf/infer/ keys over the checkpoint's stored decoding
+    refine: dict[str, Any] = field(default_factory=dict)  # conf/refine/ keys over its stored refinement
+    out_dir: str | None = None  # None = runs/ablation/<time>
+    models_subdir: str = "models"
 
 
 def default_infer() -> dict:
     """conf/infer/'s defaults (thresholds, NMS, pool size, reference-table cache)."""
     return asdict(DecoderConfig())
+
+
+def ablation_dir(out_dir: str | Path | None) -> Path:
+    """``out_dir``, or for None a new folder runs/ablation/<time>."""
+    return Path(out_dir or f"runs/ablation/{time.strftime('%Y-%m-%d_%H-%M-%S')}")
 
 
 def split_frames(root: Path, split: str) -> list[Frame]:
@@ -88,12 +100,12 @@ def mean_over_objects(paper: Mapping[str, Mapping], metric: str) -> float | None
 def pool_ablation(
     checkpoint,
     dataset_root,
-    split: str = "test",
+    split: str = AblationSettings.split,
     pool_sizes: Sequence[tuple[int, int]] = POOL_SIZES,
     refine_modes: Sequence[str] = REFINE_MODES,
     infer: Mapping | None = None,
-    out_dir="runs/ablation",
-    models_subdir: str = "models",
+    out_dir=AblationSettings.out_dir,
+    models_subdir: str = AblationSettings.models_subdir,
     eval_models_subdir: str | None = None,
     names: Mapping[int, str] | None = None,
     refine: RefineConfig | Mapping | None = None,
@@ -105,6 +117,7 @@ def pool_ablation(
         pool_sizes: (V, R) pairs, the infer group's top_views, top_inplanes. refine_modes: of "none", "rgb", "rgbd".
         infer: conf/infer/ options over the checkpoint's stored decoding (None: the stored one, else the
             defaults); top_views / top_inplanes are replaced.
+        out_dir: where the tables and each setting's results go (None: runs/ablation/<time>).
         eval_models_subdir, names: as write_report's models_subdir and names.
         refine: the refinement settings (a RefineConfig, or conf/refine/ options over the stored ones),
             run with each mode of ``refine_modes``.
@@ -112,7 +125,8 @@ def pool_ablation(
         ``{"rows": [one dict per setting, keys COLUMNS], "notes": [str], "markdown": str}``; also written to
         ``out_dir/ablation.csv`` and ``ablation.md``.
     """
-    root, out_dir = Path(dataset_root), Path(out_dir)
+    root = Path(dataset_root)
+    out_dir = ablation_dir(out_dir)
     pools = check_pool_sizes(pool_sizes)
     unknown = [m for m in refine_modes if m not in REFINE_MODES]
     if unknown or not refine_modes:
@@ -217,27 +231,20 @@ def read_ablation_csv(path) -> list[dict]:
 
 
 def main(argv: Sequence[str]) -> dict:
-    cfg = OmegaConf.merge(OmegaConf.create(ABLATION_DEFAULTS), OmegaConf.from_dotlist(list(argv)))
+    usage = "usage: python -m ssd6d.ablation checkpoint=<.pt> dataset_root=<BOP dataset> [key=value ...]"
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(AblationSettings), OmegaConf.from_dotlist(list(argv)))
+    except OmegaConfBaseException as err:  # an unknown key, a value of the wrong type
+        raise SystemExit(f"{usage}; {err}") from err
     for key in ("checkpoint", "dataset_root"):
         if OmegaConf.is_missing(cfg, key):
-            raise SystemExit(
-                f"usage: python -m ssd6d.ablation checkpoint=<.pt> dataset_root=<BOP dataset> "
-                f"[key=value ...]; {key} is missing"
-            )
-    out_dir = cfg.out_dir or f"runs/ablation/{time.strftime('%Y-%m-%d_%H-%M-%S')}"
-    result = pool_ablation(
-        cfg.checkpoint,
-        cfg.dataset_root,
-        cfg.split,
-        [tuple(p) for p in cfg.pool_sizes],
-        list(cfg.refine_modes),
-        OmegaConf.to_container(cfg.infer, resolve=True),
-        out_dir,
-        cfg.models_subdir,
-        refine=OmegaConf.to_container(cfg.refine, resolve=True),
-    )
+            raise SystemExit(f"{usage}; {key} is missing")
+    settings = OmegaConf.to_container(cfg, resolve=True)
+    settings["out_dir"] = ablation_dir(settings["out_dir"])
+    settings["pool_sizes"] = [tuple(p) for p in settings["pool_sizes"]]
+    result = pool_ablation(**settings)
     print(result["markdown"])
-    print(f"tables and per-setting results: {Path(out_dir).resolve()}")
+    print(f"tables and per-setting results: {settings['out_dir'].resolve()}")
     return result
 
 

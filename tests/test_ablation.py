@@ -144,3 +144,18 @@ def test_reading_a_missing_or_foreign_table_fails_clearly(tmp_path):
     (tmp_path / "ablation.csv").write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match=r"expected the columns \['views'"):
         read_ablation_csv(tmp_path / "ablation.csv")
+
+
+def test_the_command_line_gives_pool_ablation_its_settings(tmp_path, monkeypatch):
+    """key=value pairs over AblationSettings, whose defaults pool_ablation shares; unknown keys and missing
+    inputs are usage errors."""
+    seen = {}
+    monkeypatch.setattr(ablation, "pool_ablation", lambda **kw: seen.update(kw) or {"markdown": ""})
+    ablation.main(["checkpoint=c.pt", "dataset_root=d", "pool_sizes=[[2,3]]", "infer.top_k=5", f"out_dir={tmp_path}"])
+    assert seen == {"checkpoint": "c.pt", "dataset_root": "d", "split": "test", "pool_sizes": [(2, 3)],
+                    "refine_modes": ["none", "rgb", "rgbd"], "infer": {"top_k": 5}, "refine": {}, "out_dir": tmp_path,
+                    "models_subdir": "models"}
+    with pytest.raises(SystemExit, match="dataset_root is missing"):
+        ablation.main(["checkpoint=c.pt"])
+    with pytest.raises(SystemExit, match="pool_size"):
+        ablation.main(["checkpoint=c.pt", "dataset_root=d", "pool_size=[[1,1]]"])

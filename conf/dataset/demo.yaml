@@ -8,5 +8,5 @@ dataset:
 
 data:
   root: ${ssd6d_demo_root:}
-  obj_ids: [1, 9, 11]
+  obj_ids: ${oc.dict.keys:dataset.names}   # the three named above
   camera: null            # <root>/camera.json: LM-O's Kinect

@@ -8,5 +8,5 @@ dataset:
 
 data:
   root: '${ssd6d_required:"the folder of the BOP dataset IC-MI (Tejani et al.), data.root=/path/to/bop/icmi, with models/models_info.json, models/obj_000001.ply .. obj_000006.ply and test/<scene>/ (bop.felk.cvut.cz/datasets)"}'
-  obj_ids: [1, 2, 3, 4, 5, 6]
+  obj_ids: ${oc.dict.keys:dataset.names}   # the six named above
   camera: null            # <root>/camera.json

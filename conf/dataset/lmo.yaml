@@ -8,5 +8,5 @@ dataset:
 
 data:
   root: ???
-  obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]   # its eight annotated objects
+  obj_ids: ${oc.dict.keys:dataset.names}   # its eight annotated objects, named above
   camera: null            # <root>/camera.json: the Kinect's 640 x 480 (fx 572.4114, fy 573.57043)

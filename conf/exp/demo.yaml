@@ -9,6 +9,7 @@ defaults:
   - /dataset: demo       # the three LM-O models shipped in ssd6d/assets (conf/dataset/demo.yaml)
   - override /model: lite0
   - override /optim: adam_cosine
+  - override /infer: top20  # both tests' decoding: score 0.3, the top 20 (conf/infer/top20.yaml)
 
 views:
   level: 1
@@ -60,10 +61,6 @@ train:
   val_every: 250
   checkpoint_every: 250
   max_minutes: 12
-
-infer:                   # both tests' decoding (conf/infer/)
-  score_threshold: 0.3
-  top_k: 20
 
 demo:                    # python -m ssd6d.demo (make demo): train, then test on held-out synthetic scenes
   run_dir: null          # null = runs/demo/<time>

@@ -6,18 +6,12 @@
 # python -m ssd6d.evaluate.
 defaults:
   - linemod
+  - /test: dataset                       # then the best checkpoint on its real test split (conf/test/dataset.yaml)
   - override /dataset: lmo               # LM-O's eight objects, its camera and test split (conf/dataset/lmo.yaml)
+  - override /infer: top20               # with this decoding, stored in the checkpoint (conf/infer/top20.yaml)
 
 data:
   scene:
     max_objects: 6                       # LM-O scenes are cluttered: up to 8 objects occlude each other
     min_visib_fract: 0.1
-
-test:
-  root: ${data.root}
-  split: ${dataset.test_split}
-
-infer:                   # the test stage's decoding (conf/infer/), stored in the checkpoint
-  score_threshold: 0.3
-  top_k: 20
 

@@ -10,6 +10,7 @@
 # docs/lmo_cpu.md: the shipped checkpoint (ssd6d/assets/checkpoints/lmo.pt), its curves and real-frame scores.
 defaults:
   - /dataset: lmo         # LM-O's eight objects, its camera and test split (conf/dataset/lmo.yaml)
+  - /test: dataset        # then the best checkpoint on its real test split (conf/test/dataset.yaml)
   - override /model: lite0
   - override /optim: adam_cosine
 
@@ -61,10 +62,6 @@ train:
   checkpoint_every: 250
   max_minutes: 120     # a cap: 4000 steps take ~35 min on 2026-12-19's two cores (1.9 steps/s), ~110 min
                        # on 2026-12-17's (0.6 steps/s)
-
-test:
-  root: ${data.root}
-  split: ${dataset.test_split}
 
 infer:                 # the test stage's decoding (conf/infer/), stored in the checkpoint
   score_threshold: 0.1 # a floor, not an operating point: it keeps 99 % of the true positives on held-out

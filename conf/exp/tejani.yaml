@@ -6,12 +6,6 @@
 # "IC-MI") holds models/ (models_info.json, obj_000001.ply .. obj_000006.ply, millimetres) and test/.
 defaults:
   - linemod
+  - /test: dataset              # then the best checkpoint on its real test split (conf/test/dataset.yaml)
   - override /dataset: icmi     # IC-MI's six objects, its camera and test split (conf/dataset/icmi.yaml)
-
-test:
-  root: ${data.root}
-  split: ${dataset.test_split}
-
-infer:                   # the test stage's decoding (conf/infer/), stored in the checkpoint; as +exp=lmo
-  score_threshold: 0.3
-  top_k: 20
+  - override /infer: top20      # with +exp=lmo's decoding (conf/infer/top20.yaml)
