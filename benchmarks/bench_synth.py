@@ -16,7 +16,8 @@ import trimesh
 from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 
 from ssd6d.data.bop import load_models, object_model_from_mesh
-from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
 
 
 def models(lmo_dir: Path | None):

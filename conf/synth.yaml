@@ -1,7 +1,7 @@
 # python -m ssd6d.synth dataset_root=/path/to/bop/lmo out_dir=data/synth_lmo num_images=20000 workers=2
 # Renders the dataset's CAD models at random poses over background photos into a BOP-format dataset.
 # Poses are sampled as the picture shows them: the ray-relative pose R_rel (view, in-plane) in range at
-# views.level, then the position t, and R = R_ray(t) @ R_rel (see ssd6d/data/synth.py).
+# views.level, then the position t, and R = R_ray(t) @ R_rel (see ssd6d/data/synthetic_scenes.py).
 defaults:
   - views: default
   - override hydra/output: ssd6d   # the run directory (conf/hydra/output/ssd6d.yaml)
@@ -22,7 +22,7 @@ with_depth: true
 backgrounds: null        # a folder of photos (e.g. MS COCO train2017); null = scikit-image's photos
 
 scene:
-  _target_: ssd6d.data.synth.SceneConfig
+  _target_: ssd6d.data.synthetic_scenes.SceneConfig
   width: 640
   height: 480
   min_objects: 1

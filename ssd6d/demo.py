@@ -29,7 +29,7 @@ from omegaconf import OmegaConf
 
 from ssd6d.assets import LMO_FRAMES_ROOT
 from ssd6d.configs import CONF_DIR
-from ssd6d.data.synth import write_synthetic_dataset
+from ssd6d.data.synthetic_dataset import write_synthetic_dataset
 from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
 from ssd6d.pipeline import test_checkpoint

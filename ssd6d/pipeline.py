@@ -26,6 +26,7 @@ import torch
 from tqdm import tqdm
 
 from ssd6d.data.bop import load_frames, load_models, write_detections_json, write_results_csv
+from ssd6d.data.camera import scale_intrinsics
 from ssd6d.eval.report import dataset_targets, evaluation_models, write_report
 from ssd6d.eval.stages import StageObject, frame_stages, write_stage_report
 from ssd6d.geometry.views import ViewConfig
@@ -246,7 +247,7 @@ def intrinsics_for(
             f"intrinsics {source} are for {k_width} x {k_height} images; scaled to {width} x {height} by "
             f"{sx:.3g} in x and {sy:.3g} in y, which only holds if the images were resized that way "
             "(else give intrinsics=<camera.json> of this camera)", stacklevel=2)
-    return K * np.array([[sx], [sy], [1.0]])
+    return scale_intrinsics(K, sx, sy)
 
 
 def renderer_for(renderer, models, width: int, height: int):

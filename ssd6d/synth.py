@@ -12,7 +12,8 @@ from ssd6d.configs import CONF_DIR
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_models
 from ssd6d.data.camera import training_intrinsics
-from ssd6d.data.synth import SceneGenerator, write_synthetic_dataset
+from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+from ssd6d.data.synthetic_scenes import SceneGenerator
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="synth")

@@ -45,7 +45,7 @@ def run_fresh(code: str) -> subprocess.CompletedProcess:
     # rendering in a process that imports the refinement (torch._dynamo, triton) only afterwards
     ([], ["ssd6d.refine"]),
     ([], ["ssd6d.pipeline"]),  # the network (timm imports torch._dynamo too)
-    (["ssd6d.detect", "ssd6d.data.synth"], ["ssd6d.refine.robust_lm"]),
+    (["ssd6d.detect", "ssd6d.data.synthetic_scenes"], ["ssd6d.refine.robust_lm"]),
 ], ids=["render-then-refine", "render-then-network", "entry-point-first"])
 def test_render_then_refine_works_in_any_import_order(before, after):
     imports = lambda names: "".join(f"import {name}\n" for name in names)

@@ -84,7 +84,8 @@ def toy_results(tmp_path_factory):
     """A 2-image BOP test split of one box (no depth) and two results files: its ground truth, and the
     ground truth moved 5 cm (twice the box's diameter: nothing is recalled)."""
     from ssd6d.data.bop import PoseEstimate, load_frames, object_model_from_mesh, write_results_csv
-    from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+    from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+    from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
 
     root = tmp_path_factory.mktemp("launchers")
     mesh = trimesh.creation.box(extents=(0.08, 0.05, 0.03))

@@ -20,7 +20,7 @@ from omegaconf import OmegaConf
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.augment import PhotometricAugment
 from ssd6d.data.compose import CompositionConfig
-from ssd6d.data.synth import SceneConfig
+from ssd6d.data.synthetic_scenes import SceneConfig
 from ssd6d.io import CACHE_DIR, cache_file
 from ssd6d.render.view_bank import ViewBankConfig
 from ssd6d.training.loop import TrainSettings

@@ -194,7 +194,8 @@ def test_torchrun_two_cpu_processes(tmp_path, toy_root):
 
 def test_training_with_a_test_split_detects_and_evaluates_it(tmp_path, toy_root):
     from ssd6d.data.bop import load_models
-    from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+    from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+    from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
 
     config = SceneConfig(width=64, height=48, max_objects=2, distance_range=(0.3, 0.5), min_visib_pixels=10)
     root = write_synthetic_dataset(tmp_path / "data", SceneGenerator(load_models(toy_root), config), 2, seed=5,

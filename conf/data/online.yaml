@@ -20,7 +20,7 @@ tiles: 1                 # n > 1: render only the centre tile of that camera's n
 box: whole               # instance boxes of the whole object (BOP bbox_obj, clipped to the image), which the
                          # box -> translation step assumes; visible = of the visible part (bbox_visib)
 views: ${views}          # the (view, in-plane) classes: the views group (conf/views/)
-scene:                   # further ssd6d.data.synth.SceneConfig fields
+scene:                   # further ssd6d.data.synthetic_scenes.SceneConfig fields
   min_objects: 1
   max_objects: 4
   distance_range: [0.35, 1.5]

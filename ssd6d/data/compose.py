@@ -14,7 +14,7 @@ one point, so that they hide each other as on a tabletop), which fix ``t``. Its 
 for the distance scale. The instances are laid over a background front to back by distance (alpha
 compositing: each pixel shows the nearest layer covering it), so they occlude each other. Visible masks
 and visible fractions come from the warped silhouettes; instances below ``min_visib_fract`` or
-``min_visib_pixels`` are taken out of the picture, as ``ssd6d.data.synth`` does. Each instance's box is
+``min_visib_pixels`` are taken out of the picture, as ``ssd6d.data.synthetic_scenes`` does. Each instance's box is
 the tight box of its whole warped silhouette, before occlusion and clipped to the image (``box="whole"``,
 like BOP's ``bbox_obj`` of a render: the box the box -> translation step assumes), or of its visible part
 (``box="visible"``, ``bbox_visib``). Labels are those of the
@@ -40,7 +40,7 @@ from kornia.geometry.transform import crop_and_resize, warp_perspective
 from torch import Tensor
 
 from ssd6d.data.dataset import PoseLabeler, check_box_kind
-from ssd6d.data.synth import check_clustering, check_counts_and_distances
+from ssd6d.data.synthetic_scenes import check_clustering, check_counts_and_distances
 from ssd6d.data.textures import procedural_textures, random_shape_alphas
 from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.rotation import inplane_rotation, ray_rotation
@@ -72,7 +72,7 @@ class CompositionConfig:
     box: str = "whole"  # each instance's box: of its whole silhouette ("whole") or of its visible part ("visible")
     # a share of the images (cluster_p) place their objects around one random point, each off it by a normal
     # of cluster_spread of the image side per axis: objects hide each other, as on LM-O's tabletop (as
-    # ssd6d.data.synth.SceneConfig's)
+    # ssd6d.data.synthetic_scenes.SceneConfig's)
     cluster_p: float = 0.0
     cluster_spread: float = 0.12
 

@@ -33,7 +33,7 @@ from torch.utils.data import Dataset
 from ssd6d.data.bop import GtInstance, ObjectModel, load_frames
 from ssd6d.data.camera import scale_intrinsics
 from ssd6d.data.network_input import resize_to_network_input
-from ssd6d.data.synth import SceneGenerator
+from ssd6d.data.synthetic_scenes import SceneGenerator
 from ssd6d.geometry.rotation import nearest_rotation, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetric_view_mask, symmetry_rotations
 from ssd6d.geometry.views import ViewConfig

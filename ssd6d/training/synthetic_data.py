@@ -34,7 +34,8 @@ from ssd6d.data.bop import load_models, load_models_info
 from ssd6d.data.camera import scale_intrinsics, training_intrinsics
 from ssd6d.data.compose import CompositionConfig, SceneComposer
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, check_box_kind
-from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.infer.tiles import tile_windows
 from ssd6d.render.view_bank import ViewBank, ViewBankConfig, load_or_render_view_bank

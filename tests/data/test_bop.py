@@ -27,7 +27,7 @@ from ssd6d.data.bop import (
     write_results_csv,
     write_scene,
 )
-from ssd6d.data.synth import _box_of_mask
+from ssd6d.data.synthetic_scenes import _box_of_mask
 
 # ----------------------------------------------------------------------------------------------
 # Real data: the LM-O slice
@@ -192,7 +192,7 @@ def test_scene_round_trip(tmp_path):
 
 
 def test_scene_boxes_are_bop_xywh(tmp_path):
-    """A mask's box as ssd6d.data.synth measures it (pixel edges, x2 = last column + 1) goes to the file as the
+    """A mask's box as ssd6d.data.synthetic_scenes measures it (pixel edges, x2 = last column + 1) goes to the file as the
     BOP toolkit writes it (calc_2d_bbox: w = last column - first) and comes back identical; so does the
     no-visible-pixel marker."""
     mask = np.zeros((24, 32), bool)

@@ -8,7 +8,7 @@ import pytest
 
 from ssd6d.assets import LMO_DEMO_ROOT, LMO_FRAMES_ROOT
 from ssd6d.data.camera import dataset_camera, scale_intrinsics, training_intrinsics
-from ssd6d.data.synth import KINECT_K, scaled_kinect_K
+from ssd6d.data.synthetic_scenes import KINECT_K, scaled_kinect_K
 from ssd6d.io import read_camera_json, write_camera_json
 
 

@@ -5,7 +5,8 @@ import pytest
 import trimesh
 
 from ssd6d.data.bop import object_model_from_mesh
-from ssd6d.data.synth import SceneConfig, SceneGenerator, write_synthetic_dataset
+from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,6 @@
 """End-to-end oracle tests of the decoding path: network outputs built from ground truth (``oracle_outputs``)
 must give back every instance, with its best pose within the sampling resolution in rotation and a few
-percent of the distance in translation. Poses come from ssd6d.data.synth's sampler (synthetic scenes,
+percent of the distance in translation. Poses come from ssd6d.data.synthetic_scenes's sampler (synthetic scenes,
 no pixels needed) and from the real LM-O frames' ground truth.
 
 Training labels are ray-relative (``ssd6d.data.dataset.PoseLabeler``) and the decoder's default corrects
@@ -19,7 +19,7 @@ import trimesh
 from torchvision.ops import box_iou
 
 from ssd6d.data.bop import load_models, load_scene
-from ssd6d.data.synth import SceneConfig, sample_poses, scaled_kinect_K
+from ssd6d.data.synthetic_scenes import SceneConfig, sample_poses, scaled_kinect_K
 from ssd6d.data.targets import match_default_boxes
 from ssd6d.eval.pose import add, adds
 from ssd6d.geometry.camera import box_from_points, project_points, transform_points
@@ -95,7 +95,7 @@ def pose_errors(models, obj_ids, R_est, t_est, R_gt, t_gt):
 
 def synthetic_instances(models, num_images, seed):
     """Per image: distinct object ids (M,), R (M, 3, 3), t (M, 3), tight projected boxes (M, 4), from
-    ssd6d.data.synth's pose sampler with its default scene configuration at 640 x 480 (ray-relative poses
+    ssd6d.data.synthetic_scenes's pose sampler with its default scene configuration at 640 x 480 (ray-relative poses
     in range at level 3, turned onto their rays)."""
     config = SceneConfig(width=WIDTH, height=HEIGHT)
     K = scaled_kinect_K(WIDTH, HEIGHT)
@@ -313,7 +313,7 @@ def lmo_instances(lmo_dir, models):
 
 def test_bop_boxes_as_read_agree_with_the_projected_mesh(lmo_dir):
     """BOP's boxes count pixel indices (w = last - first column), ours are pixel edges (x2 = last column + 1,
-    as ssd6d.data.synth's boxes and the network's targets); ssd6d.data.bop converts at the file. Against the
+    as ssd6d.data.synthetic_scenes's boxes and the network's targets); ssd6d.data.bop converts at the file. Against the
     full meshes' projection (trimesh vertices, K), on LM-O's instances inside the image, every side of
     bbox_obj as read agrees on average. Read as x + w (1 px short at x2, y2), the box-to-depth step was
     biased by ~1 % (~+17 mm on LM-O), which halved the ADD < 0.1 d rate of every oracle setting."""

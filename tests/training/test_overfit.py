@@ -6,7 +6,7 @@ from torch import nn
 
 from ssd6d.data.bop import load_models
 from ssd6d.data.dataset import PoseLabeler, SyntheticSceneDataset
-from ssd6d.data.synth import SceneConfig, SceneGenerator
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
 from ssd6d.geometry.views import ViewConfig
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.ssd6d import build_ssd6d

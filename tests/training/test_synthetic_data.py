@@ -8,7 +8,7 @@ import pytest
 import torch
 import trimesh
 
-from ssd6d.data.synth import scaled_kinect_K
+from ssd6d.data.synthetic_scenes import scaled_kinect_K
 from ssd6d.io import write_camera_json
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches, LoaderBatches
 from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects

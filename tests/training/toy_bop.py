@@ -11,7 +11,7 @@ import trimesh
 from torch.utils.data import Dataset
 
 from ssd6d.data.bop import object_model_from_mesh, write_models
-from ssd6d.data.synth import KINECT_HEIGHT, KINECT_K, KINECT_WIDTH
+from ssd6d.data.synthetic_scenes import KINECT_HEIGHT, KINECT_K, KINECT_WIDTH
 from ssd6d.io import write_camera_json
 
 
@@ -30,7 +30,7 @@ def write_toy_bop_root(root: Path) -> Path:
 
 
 def write_kinect_camera(root: Path) -> Path:
-    """``root/camera.json`` of LM-O's Kinect (``ssd6d.data.synth.KINECT_K``, 640 x 480), the camera training
+    """``root/camera.json`` of LM-O's Kinect (``ssd6d.data.synthetic_scenes.KINECT_K``, 640 x 480), the camera training
     renders with; returns ``root``."""
     write_camera_json(root / "camera.json", KINECT_K, KINECT_WIDTH, KINECT_HEIGHT)
     return root

@@ -14,7 +14,7 @@ Conventions (the whole package uses them; this package is the only place that se
   depth PNG * ``depth_scale``); everything returned here is in metres, and converted back when written.
 - Pose: ``x_cam = R @ x_model + t`` (BOP ``cam_R_m2c``, ``cam_t_m2c``), OpenCV camera
   (x right, y down, z forward).
-- Boxes: ``xyxy`` pixel edges in the code (``x2`` = last column + 1, as ``ssd6d.data.synth`` and
+- Boxes: ``xyxy`` pixel edges in the code (``x2`` = last column + 1, as ``ssd6d.data.synthetic_scenes`` and
   ``ssd6d.data.compose`` measure masks), BOP ``xywh`` in the files, where ``w`` = last column - first (the
   BOP toolkit's ``calc_2d_bbox``): read as ``(x, y, x + w + 1, y + h + 1)``, written as
   ``(x1, y1, x2 - x1 - 1, y2 - y1 - 1)``. BOP's marker for "no visible pixel", ``[-1, -1, -1, -1]``, is

@@ -1,4 +1,5 @@
-"""Synthetic scenes: labels, determinism, BOP round trip, resume after a kill, and GL-safe workers."""
+"""Synthetic scenes (ssd6d.data.synthetic_scenes) and the datasets written from them (ssd6d.data.synthetic_dataset):
+labels, determinism, BOP round trip, resume after a kill, and GL-safe workers."""
 
 import json
 import multiprocessing
@@ -19,13 +20,8 @@ from torch.utils.data import DataLoader
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_frames, load_models, object_model_from_mesh
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, collate_detection
-from ssd6d.data.synth import (
-    SceneConfig,
-    SceneGenerator,
-    sample_poses,
-    scaled_kinect_K,
-    write_synthetic_dataset,
-)
+from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator, sample_poses, scaled_kinect_K
 from ssd6d.geometry.camera import box_from_points, project_points
 from ssd6d.geometry.rotation import geodesic_angle, nearest_view_inplane, ray_relative_rotation
 from ssd6d.geometry.views import ViewConfig
@@ -201,8 +197,9 @@ RESUME_SCRIPT = textwrap.dedent(
     """
     import sys
     sys.path.insert(0, {tests!r})
-    from data.test_synth import CONFIG, toy_models
-    from ssd6d.data.synth import SceneGenerator, write_synthetic_dataset
+    from data.test_synthetic_scenes import CONFIG, toy_models
+    from ssd6d.data.synthetic_dataset import write_synthetic_dataset
+    from ssd6d.data.synthetic_scenes import SceneGenerator
     write_synthetic_dataset({root!r}, SceneGenerator(toy_models(), CONFIG), num_images=12, seed=4,
                             flush_every=2, progress=False)
     """
