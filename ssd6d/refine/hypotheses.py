@@ -1,15 +1,11 @@
-"""Pose hypotheses for refinement: input checks, status flags, per-hypothesis renders, silhouette contours,
-pixel sampling and the 6-DoF pose update shared by the RGB and RGB-D refiners.
+"""The pose hypotheses the refiners take and give back: input checks, per-hypothesis status flags and results,
+the renders (silhouette, depth) of each hypothesis, and putting failed ones back. Their silhouettes' contours
+are ``ssd6d.refine.silhouette``'s, the 6-DoF pose update ``ssd6d.refine.pose_update``'s.
 
 Conventions (as everywhere in ssd6d): metres; pose ``x_cam = R @ x_model + t``; OpenCV camera with pixel
 centres at integer coordinates; one image per call, so ``K`` is (3, 3) (a (1, 3, 3) K is accepted);
 hypotheses are batched: ``R: (N, 3, 3)``, ``t: (N, 3)``, ``obj_ids``: N ints. Pixel coordinates are
 ``(u, v) = (column, row)``. Poses are float64 internally, images and maps float32.
-
-Pose update: ``delta = (omega, v)`` (N, 6) gives ``R' = exp(omega) R`` and ``t' = t + v``: a rotation about
-the object's origin (expressed in camera axes) followed by a translation, which keeps rotation and
-translation nearly decoupled in the normal equations (a rotation about the camera centre would move the
-object sideways by ``|omega| * depth``).
 """
 
 from __future__ import annotations
@@ -18,13 +14,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
-import kornia
 import torch
-import torch.nn.functional as F
-from kornia.geometry.conversions import vector_to_skew_symmetric_matrix
 from torch import Tensor
 
-from ssd6d.geometry.camera import backproject_points, check_intrinsics
+from ssd6d.geometry.camera import check_intrinsics
 from ssd6d.geometry.rotation import check_rotation, nearest_rotation
 from ssd6d.render.renderer import Renderer
 
@@ -133,85 +126,6 @@ def render_hypotheses(
     return HypothesisRenders(torch.stack(masks), torch.stack(depths))
 
 
-def contour_mask(masks: Tensor) -> Tensor:
-    """Inner contour pixels (N, H, W) bool of silhouettes (N, H, W) bool: silhouette pixels with a 4-neighbour
-    outside it. The image border is not a contour (the object continues beyond it): outside counts as inside."""
-    inside = F.pad(masks[:, None].float(), (1, 1, 1, 1), value=1.0)[:, 0] > 0.5
-    eroded = inside[:, :-2, 1:-1] & inside[:, 2:, 1:-1] & inside[:, 1:-1, :-2] & inside[:, 1:-1, 2:]
-    return masks & ~eroded
-
-
-# The smoothed silhouette (5x5 Gaussian, sigma 1) and Kornia's normalised Sobel gradient of it are linear in
-# the mask: their weights over a 7x7 window, read off the impulse response of the same Kornia filters.
-_WINDOW = 3  # half side of the window
-
-
-def _smoothing_weights() -> Tensor:
-    """(3, 7, 7): weights of the smoothed mask, its d/du and d/dv at the window's centre."""
-    side = 4 * _WINDOW + 1
-    impulse = torch.zeros(1, 1, side, side)
-    impulse[..., 2 * _WINDOW, 2 * _WINDOW] = 1.0
-    smooth = kornia.filters.gaussian_blur2d(impulse, (5, 5), (1.0, 1.0))
-    gradient = kornia.filters.spatial_gradient(smooth)[0, 0]  # (2, side, side)
-    responses = torch.cat([smooth[0], gradient])  # (3, side, side), centred on the impulse
-    window = slice(_WINDOW, 3 * _WINDOW + 1)
-    return responses[:, window, window].flip(-1, -2)  # response at p of a pixel at q is weight(q - p) flipped
-
-
-_SMOOTHING_WEIGHTS = _smoothing_weights()
-
-
-def contour_geometry(masks: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
-    """Outward 2D normals and sub-pixel edge offsets of silhouettes at flat pixel indices, computed there only.
-
-    masks: (N, H, W) bool; index: (N, M) long into H * W. Returns normals (N, M, 2) float64 unit (du, dv)
-    pointing out of the silhouette (zero where undefined) and edge_offset (N, M) float64: pixels from the
-    pixel centre along the normal to the sub-pixel edge, where the Gaussian-smoothed mask crosses 1/2
-    (first order; about 0.5 on a straight edge; clamped to [0, 1.5]). The scene's edges are located to
-    sub-pixel precision too, so a half-pixel offset would bias the depth. The border is replicated.
-    """
-    n, width = len(masks), masks.shape[-1]
-    padded = F.pad(masks[:, None].float(), (_WINDOW,) * 4, mode="replicate")[:, 0]  # (N, H + 6, W + 6)
-    steps = torch.arange(-_WINDOW, _WINDOW + 1)
-    rows = (index // width + _WINDOW)[..., None, None] + steps[:, None]  # (N, M, 7, 1)
-    cols = (index % width + _WINDOW)[..., None, None] + steps[None, :]  # (N, M, 1, 7)
-    batch = torch.arange(n)[:, None, None, None]
-    windows = padded[batch, rows, cols]  # (N, M, 7, 7)
-    smooth, du, dv = torch.einsum("nmij,cij->cnm", windows, _SMOOTHING_WEIGHTS).double()
-    length = torch.hypot(du, dv).clamp(min=1e-6)  # the gradient points into the silhouette
-    edge_offset = ((smooth - 0.5) / length).clamp(0.0, 1.5)
-    return -torch.stack([du, dv], -1) / length[..., None], edge_offset
-
-
-def sample_pixels(mask: Tensor, n_points: int, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
-    """Up to ``n_points`` random pixels of each mask, all masks at once.
-
-    mask: (N, H, W) bool. Returns uv (N, M, 2) float64 (column, row), flat indices (N, M) long into H * W
-    and valid (N, M) bool (False where a mask has fewer than M pixels); M = min(n_points, H * W).
-    """
-    n, height, width = mask.shape
-    scores = torch.rand(n, height * width, generator=generator)
-    scores = torch.where(mask.reshape(n, -1), scores, -1.0)
-    top, index = scores.topk(min(n_points, height * width), dim=1)
-    uv = torch.stack([index % width, index // width], dim=-1).double()
-    return uv, index, top >= 0
-
-
-def lift_to_model(uv: Tensor, depth: Tensor, K: Tensor, R: Tensor, t: Tensor) -> Tensor:
-    """Model-frame points (N, M, 3) of pixels uv (N, M, 2) at camera depths (N, M) under poses R, t."""
-    points_cam = backproject_points(uv, depth, K)
-    return (points_cam - t[:, None, :]) @ R  # R^T (x - t), row-vector form
-
-
-def apply_pose_update(R: Tensor, t: Tensor, delta: Tensor) -> tuple[Tensor, Tensor]:
-    """``R' = exp(omega) R``, ``t' = t + v`` for delta = (omega, v) (N, 6); see the module docstring.
-
-    The so(3) exponential is ``torch.linalg.matrix_exp`` of the skew matrix: exact, smooth at 0 (autograd
-    differentiates it there) and cheaper under forward-mode AD than a branched Rodrigues formula.
-    """
-    return torch.linalg.matrix_exp(vector_to_skew_symmetric_matrix(delta[:, :3])) @ R, t + delta[:, 3:]
-
-
 def reset_failed(
     result_R: Tensor, result_t: Tensor, R0: Tensor, t0: Tensor, status: Tensor
 ) -> tuple[Tensor, Tensor]:
@@ -222,20 +136,3 @@ def reset_failed(
     status[(status == RefineStatus.OK) & ~(finite & ahead)] = RefineStatus.DIVERGED
     failed = status != RefineStatus.OK
     return torch.where(failed[:, None, None], R0, result_R), torch.where(failed[:, None], t0, result_t)
-
-
-def contour_samples(
-    renders: HypothesisRenders, K: Tensor, R: Tensor, t: Tensor, n_points: int, generator: torch.Generator
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Up to ``n_points`` silhouette contour points of each render, lifted onto the model surface.
-
-    Returns X (N, M, 3) model points at the sub-pixel edge, tips (N, M, 3) model points one pixel along the
-    outward normal at the same depth, and valid (N, M) bool (False for padding).
-    """
-    uv, index, valid = sample_pixels(contour_mask(renders.masks), n_points, generator)
-    normal, offset = contour_geometry(renders.masks, index)
-    depth = renders.depth.reshape(len(index), -1).gather(1, index).double()
-    valid &= depth > 0
-    depth = torch.where(valid, depth, 1.0)  # padding gets a finite, unused point
-    edge_uv = uv + offset[..., None] * normal
-    return lift_to_model(edge_uv, depth, K, R, t), lift_to_model(edge_uv + normal, depth, K, R, t), valid

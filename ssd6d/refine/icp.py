@@ -6,7 +6,7 @@ back-projected point ``q`` and normal ``n`` at that pixel are the correspondence
 search). Correspondences whose depth differs from the scene's by more than a gap are rejected, so an
 occluder in front of the object (much nearer than the model point) or a hole in the depth does not pull
 the pose; the gap shrinks geometrically over the iterations. The point-to-plane error
-``r = n . (R X + t - q)`` is linearised in the update ``(omega, v)`` of ``hypotheses.apply_pose_update``,
+``r = n . (R X + t - q)`` is linearised in the update ``(omega, v)`` of ``pose_update.apply_pose_update``,
 ``r' ~ r + omega . ((p - t) x n) + n . v``, and the 6x6 normal equations of all hypotheses are solved in
 one batched ``torch.linalg.solve``. The model points are the visible surface samples of each hypothesis's
 nearest view template (``templates``), re-selected every round as the visible surface changes with the pose.
@@ -25,14 +25,8 @@ from torch import Tensor
 
 from ssd6d.geometry.camera import MIN_Z, project_points, transform_points
 from ssd6d.refine.config import RgbdRefineConfig
-from ssd6d.refine.hypotheses import (
-    RefineResult,
-    RefineStatus,
-    apply_pose_update,
-    check_depth,
-    check_hypotheses,
-    reset_failed,
-)
+from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_depth, check_hypotheses, reset_failed
+from ssd6d.refine.pose_update import apply_pose_update
 from ssd6d.refine.robust_lm import RIDGE
 from ssd6d.refine.templates import Templates
 

@@ -1,7 +1,7 @@
 """Batched robust Levenberg-Marquardt over 6-DoF pose updates, with Jacobians from torch autograd.
 
 Each hypothesis n has scalar residuals ``r_n(delta) (M,)`` of its pose update ``delta = (omega, v)``
-(``hypotheses.apply_pose_update``). The cost is ``sum_i valid_i * rho(r_i^2)`` with the Geman-McClure
+(``pose_update.apply_pose_update``). The cost is ``sum_i valid_i * rho(r_i^2)`` with the Geman-McClure
 ``rho(s) = s / (s + sigma^2)``, minimised by iteratively reweighted Gauss-Newton steps
 (weights ``rho'(r^2)`` scaled to 1 at r = 0) with Marquardt damping: a step is kept only where it lowers
 the cost, and the damping of each hypothesis grows on a rejected step and shrinks on an accepted one.
@@ -20,7 +20,7 @@ from kornia.geometry.conversions import vector_to_skew_symmetric_matrix
 from torch import Tensor
 from torch.func import jacfwd
 
-from ssd6d.refine.hypotheses import apply_pose_update
+from ssd6d.refine.pose_update import apply_pose_update
 
 # Relative Tikhonov term of every 6x6 pose system (these and ssd6d.refine.icp's): keeps it solvable when a
 # direction is unobserved (e.g. depth from a contour, or a hypothesis without valid residuals, whose step is

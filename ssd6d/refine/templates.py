@@ -38,7 +38,8 @@ from ssd6d.geometry.camera import backproject_points
 from ssd6d.geometry.rotation import lookat_rotation
 from ssd6d.geometry.views import view_sphere
 from ssd6d.io import CACHE_DIR, cache_file, write_atomic
-from ssd6d.refine.hypotheses import contour_samples, lift_to_model, render_hypotheses, sample_pixels
+from ssd6d.refine.hypotheses import render_hypotheses
+from ssd6d.refine.silhouette import contour_samples, lift_to_model, sample_pixels
 
 _CACHE_FORMAT = 1  # bump when the stored content or its computation changes
 _CHUNK = 64  # views per batch of contour and normal computations while building

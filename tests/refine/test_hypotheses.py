@@ -8,15 +8,9 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from ssd6d.geometry.rotation import nearest_rotation
-from ssd6d.refine.hypotheses import (
-    apply_pose_update,
-    check_hypotheses,
-    contour_geometry,
-    contour_mask,
-    lift_to_model,
-    render_hypotheses,
-    sample_pixels,
-)
+from ssd6d.refine.hypotheses import check_hypotheses, render_hypotheses
+from ssd6d.refine.pose_update import apply_pose_update
+from ssd6d.refine.silhouette import contour_geometry, contour_mask, lift_to_model, sample_pixels
 from ssd6d.render.renderer import Renderer
 
 H, W = 90, 120
