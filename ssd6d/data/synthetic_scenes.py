@@ -263,7 +263,7 @@ class SceneGenerator:
 
     def generate(self, seed: int, index: int) -> SynthScene:
         """The scene number ``index`` of the stream ``seed`` (deterministic)."""
-        from ssd6d.render.renderer import random_light
+        from ssd6d.render.lights import random_light
 
         cfg = self.config
         rng = np.random.default_rng([seed, index])

@@ -137,7 +137,7 @@ def _views_and_zeros(config: ViewBankConfig) -> tuple[Tensor, Tensor]:
 def _render_job(job: tuple[int, int, int, int]) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray]:
     """Views ``v0:v1`` of object ``obj_id`` at distance index ``d``: rgb (n, L, 3, c, c) uint8, alpha (n, c, c)."""
     obj_id, d, v0, v1 = job
-    from ssd6d.render.renderer import random_light
+    from ssd6d.render.lights import random_light
 
     renderer, config = _worker_state["renderer"], _worker_state["config"]
     radius = float(np.linalg.norm(_worker_state["meshes"][obj_id].vertices, axis=1).max())

@@ -17,7 +17,8 @@ import trimesh
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from ssd6d.render.renderer import LightSpec, Renderer, random_light
+from ssd6d.render.lights import LightSpec, random_light
+from ssd6d.render.renderer import Renderer
 
 W, H = 160, 120
 K = np.array([[200.0, 0.0, 80.3], [0.0, 210.0, 59.6], [0.0, 0.0, 1.0]])
