@@ -1,6 +1,6 @@
 """ssd6d: SSD-6D single-shot 6D pose estimation, trained on synthetic renders.
 
-Conventions used everywhere in the package (see README and ../shared/DESIGN.md):
+Conventions used everywhere in the package (see README and docs/design.md):
 
 - Units are metres. BOP files (mm) are converted at the reading/writing boundary only.
 - Poses are column-vector ``x_cam = R @ x_model + t`` (BOP's ``cam_R_m2c``, ``cam_t_m2c``),
