@@ -23,9 +23,9 @@ from ssd6d.data.augment import PhotometricAugment
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches
+from ssd6d.training.data_source import SyntheticTrainingData
 from ssd6d.training.distributed import DistributedContext
 from ssd6d.training.loop import Trainer, TrainSettings
-from ssd6d.training.synthetic_data import SyntheticTrainingData
 
 SETTINGS = {  # name: (image size, batch size, backbone)
     "demo, 128 px": (128, 8, "efficientnet_lite0"),

@@ -40,7 +40,7 @@ from ssd6d.data.bop import load_frames, load_models
 from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.geometry.rotation import nearest_view_inplane
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import DecoderConfig, PoseDecoder, decode_detections, hypothesis_pool
+from ssd6d.infer import DecoderConfig, OutputDecoder, decode_detections, hypothesis_pool
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model import DEFAULT_ASPECT_RATIOS, SSD6D, PredictionHeads, boxes_per_location, build_backbone
 
@@ -142,7 +142,7 @@ def network_stages(name, size, device, frame, image, K, obj_ids, models, views, 
     x = resize_to_network_input(image[None].to(device), size)
     x = (x - model.mean) / model.std
     priors = model.priors(size)
-    decoder = PoseDecoder.from_models(
+    decoder = OutputDecoder.from_models(
         priors,
         size,
         obj_ids,

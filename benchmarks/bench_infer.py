@@ -19,7 +19,7 @@ from lmo_data import add_lmo_dir_argument, checked_lmo_dir
 
 from ssd6d.data.bop import load_models
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import DecoderConfig, PoseDecoder
+from ssd6d.infer import DecoderConfig, OutputDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, default_boxes, linear_scales
@@ -85,7 +85,7 @@ def main() -> None:
             priors = default_boxes(
                 backbone.feature_sizes(size), size, linear_scales(6), DEFAULT_ASPECT_RATIOS
             )
-            decoder = PoseDecoder.from_models(
+            decoder = OutputDecoder.from_models(
                 priors,
                 size,
                 obj_ids,

@@ -46,7 +46,9 @@ class Pose:
 
 
 class PoseDetector:
-    """A loaded checkpoint: call it on an image for its poses (``load_detector`` makes one)."""
+    """A loaded checkpoint: call it on an image for its final poses, one per detected object (``load_detector``
+    makes one). It runs the whole pipeline: ``ssd6d.infer.HypothesisDetector`` (network, decoding, each
+    detection's pool of pose hypotheses), then refinement and verification, which pick each pool's pose."""
 
     def __init__(self, checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping | None = None,
                  refine: RefineConfig | Mapping | str | None = None, device: str = "cpu", dataset_root=None,

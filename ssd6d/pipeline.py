@@ -1,6 +1,6 @@
 """Checkpoint -> detections -> refined, verified poses -> evaluation: the glue the CLIs share.
 
-``build_detector`` makes a ``Detector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
+``build_detector`` makes a ``HypothesisDetector`` from a checkpoint (a file, or a shipped name such as ``lmo``; its own
 object models unless a dataset is given; a ``DecoderConfig``, ``conf/infer/``); ``starting_decoder`` and
 ``starting_refine`` are the one rule for the settings a run starts from, whichever door it came in by (the
 ``detect`` CLI, the API, the demo, the ablation): the checkpoint's stored ones, overridden key by key by what
@@ -30,7 +30,7 @@ from ssd6d.data.camera import scale_intrinsics
 from ssd6d.eval.report import dataset_targets, evaluation_models, write_report
 from ssd6d.eval.stages import StageObject, frame_stages, write_stage_report
 from ssd6d.geometry.views import ViewConfig
-from ssd6d.infer import DecoderConfig, Detector
+from ssd6d.infer import DecoderConfig, HypothesisDetector
 from ssd6d.infer.detections import Detections, select
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.io import write_png
@@ -45,7 +45,8 @@ ANISOTROPY_TOLERANCE = 0.01
 
 def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dataset_root=None,
                    models_subdir: str = "models", device: str = "cpu"):
-    """The Detector of a checkpoint (a path or a shipped name, ``ssd6d.model.checkpoint.resolve_checkpoint``).
+    """The ``HypothesisDetector`` of a checkpoint (a path or a shipped name,
+    ``ssd6d.model.checkpoint.resolve_checkpoint``).
     ``infer``: the decoding settings, as ``starting_decoder`` reads them (a ``DecoderConfig``, whole, or a
     partial mapping over the ones the checkpoint's test stage used; None: those, else the defaults). The
     object models come from ``dataset_root/models_subdir`` when given, else from the checkpoint itself, else
@@ -61,7 +62,7 @@ def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dat
     meta = dict(payload["meta"], names=checkpoint_object_names(payload), inference=stored)
     views = ViewConfig.from_meta(meta)
     decoder = starting_decoder(stored, infer)
-    detector = Detector(model, meta["obj_ids"], models, views.views(), views.inplanes(), decoder,
+    detector = HypothesisDetector(model, meta["obj_ids"], models, views.views(), views.inplanes(), decoder,
                         image_size=meta["image_size"], tiles=meta.get("tiles", 1))
     return detector, meta, models
 
@@ -109,7 +110,8 @@ def refine_templates(models: dict, refine: RefineConfig) -> Templates | None:
     return Templates.build({i: m.mesh for i, m in models.items()}, refine.templates, refine.cache_dir)
 
 
-def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: RefineConfig = RefineConfig("none"),
+def detect_image(detector: HypothesisDetector, rgb: np.ndarray, K: np.ndarray,
+                 refine: RefineConfig = RefineConfig("none"),
                  templates: Templates | None = None, depth: torch.Tensor | None = None) -> Detections:
     """Detections of one (H, W, 3) uint8 image with intrinsics K (3, 3); with ``refine.mode`` "rgb" or "rgbd"
     every hypothesis of every pool is refined and verified (``ssd6d.refine``, against ``templates``) and
@@ -117,7 +119,8 @@ def detect_image(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: Ref
     return detect_stages(detector, rgb, K, refine, templates, depth)[1]
 
 
-def detect_stages(detector: Detector, rgb: np.ndarray, K: np.ndarray, refine: RefineConfig = RefineConfig("none"),
+def detect_stages(detector: HypothesisDetector, rgb: np.ndarray, K: np.ndarray,
+                  refine: RefineConfig = RefineConfig("none"),
                   templates: Templates | None = None,
                   depth: torch.Tensor | None = None) -> tuple[Detections, Detections]:
     """``detect_image``'s detections before and after refinement, ``(network, refined)``: the same detections in
@@ -166,7 +169,7 @@ class StageGatherer:
                            "refined": {f.name: getattr(refined, f.name) for f in fields(Detections)}})
 
 
-def detect_frames(detector: Detector, models: dict, frames, refine: RefineConfig = RefineConfig("none"),
+def detect_frames(detector: HypothesisDetector, models: dict, frames, refine: RefineConfig = RefineConfig("none"),
                   overlay_dir=None, renderer=None, boxes: list | None = None,
                   stages: StageGatherer | None = None) -> tuple[list, object, float]:
     """Pose estimates (BOP ``PoseEstimate``, best pose per detection) of BOP ``frames``; ``refine`` as in

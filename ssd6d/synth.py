@@ -1,4 +1,6 @@
-"""``python -m ssd6d.synth``: write a synthetic BOP training dataset (see conf/synth.yaml)."""
+"""``python -m ssd6d.synth``: the command line that writes a synthetic BOP dataset (conf/synth.yaml). It builds a
+``SceneGenerator`` (``ssd6d.data.synthetic_scenes``) and hands it to ``write_synthetic_dataset``
+(``ssd6d.data.synthetic_dataset``); training renders its own scenes (``ssd6d.training.data_source``)."""
 
 from __future__ import annotations
 

@@ -47,7 +47,7 @@ from ssd6d.training.distributed import (
     wrap_model,
 )
 from ssd6d.training.loop import Trainer, TrainSettings
-from ssd6d.training.synthetic_data import batch_source
+from ssd6d.training.data_source import batch_source
 
 # Ranks > 0 of a torchrun launch write nothing: no Hydra output folder of their own (their clock could
 # name a different run directory than rank 0's).

@@ -51,7 +51,7 @@ def test_experiments_are_there():
 
 def test_demo_trains_on_the_models_shipped_in_the_package():
     from ssd6d.assets import LMO_DEMO_ROOT
-    from ssd6d.training.synthetic_data import check_dataset_objects
+    from ssd6d.training.data_source import check_dataset_objects
 
     cfg = compose_train(["+exp=demo"])
     assert Path(cfg.data.root) == LMO_DEMO_ROOT

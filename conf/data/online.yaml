@@ -1,5 +1,5 @@
 # Synthetic scenes of a BOP dataset's models, rendered on the fly in the DataLoader workers.
-_target_: ssd6d.training.synthetic_data.SyntheticTrainingData
+_target_: ssd6d.training.data_source.SyntheticTrainingData
 root: ???                # a BOP dataset root whose models/ are rendered (e.g. LM-O)
 obj_ids: null            # null = every model of the dataset
 image_size: ${model.image_size}

@@ -1,6 +1,6 @@
 """The one resize into the network: training samples (``ssd6d.data.dataset``) and detection
-(``ssd6d.infer.detector.Detector``) take images to the network's ``S x S`` input here, so the same image
-gives the same tensor on both sides.
+(``ssd6d.infer.detector.HypothesisDetector``) take images to the network's ``S x S`` input here, so the same
+image gives the same tensor on both sides.
 
 Images are (B, 3, H, W) or (3, H, W) float RGB in [0, 1]. The resize is bilinear with antialiasing (a
 downscale averages the pixels it merges instead of skipping them), non-uniform when H != W (the intrinsics

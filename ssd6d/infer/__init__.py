@@ -5,7 +5,7 @@ from ssd6d.geometry.rotation import ray_rotation
 from ssd6d.infer.config import DecoderConfig
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
 from ssd6d.infer.detections import Detections
-from ssd6d.infer.detector import Detector, PoseDecoder, object_view_mask
+from ssd6d.infer.detector import HypothesisDetector, OutputDecoder, object_view_mask
 from ssd6d.infer.pool import HypothesisPool, hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
 
@@ -13,9 +13,9 @@ __all__ = [
     "BoxDetections",
     "DecoderConfig",
     "Detections",
-    "Detector",
+    "HypothesisDetector",
     "HypothesisPool",
-    "PoseDecoder",
+    "OutputDecoder",
     "ReferenceTable",
     "class_thresholds",
     "decode_detections",

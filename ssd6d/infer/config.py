@@ -17,7 +17,7 @@ from ssd6d.io import CACHE_DIR
 
 @dataclass(frozen=True)
 class DecoderConfig:
-    """From network outputs to detections with pose pools (``ssd6d.infer.PoseDecoder``).
+    """From network outputs to detections with pose pools (``ssd6d.infer.OutputDecoder``).
 
     score_threshold: one value or one per class (in the checkpoint's obj_ids order). nms_iou, top_k,
     pre_nms_top_k: per-class NMS and how many boxes it sees and keeps (``decode_detections``).

@@ -6,9 +6,14 @@ K (B, 3, 3) or (3, 3) of the original W x H images. The network sees each image 
 way), so boxes are decoded in
 S x S pixels, scaled back to W x H, and turned into translations with the original K.
 
-``PoseDecoder`` holds everything but the network (priors, per-class reference tables, view masks,
-thresholds), so it also decodes outputs that did not come from a network (the oracle tests).
-``Detector`` runs an ``SSD6D`` and decodes its outputs.
+Two steps, two classes (the pipeline's third, ``ssd6d.PoseDetector``, refines and verifies the pools into one
+pose per detection):
+
+- ``OutputDecoder``: raw network outputs -> detections, each with its pool of pose hypotheses. It holds
+  everything but the network (priors, per-class reference tables, view masks, thresholds), so it also
+  decodes outputs that did not come from a network (the oracle tests).
+- ``HypothesisDetector``: images -> the same, running an ``SSD6D`` on them and its ``OutputDecoder`` on the
+  outputs (tiles too).
 """
 
 from __future__ import annotations
@@ -40,8 +45,8 @@ def object_view_mask(model: ObjectModel, views: Tensor) -> Tensor:
     return symmetric_view_mask(views.double(), rotations)
 
 
-class PoseDecoder:
-    """Raw SSD-6D outputs -> ``Detections`` per image.
+class OutputDecoder:
+    """Raw SSD-6D outputs -> ``Detections`` per image: boxes, scores and a pool of pose hypotheses each.
 
     Args:
         priors: (A, 4) default boxes, xyxy pixels of the S x S network input.
@@ -106,7 +111,7 @@ class PoseDecoder:
         views: Tensor,
         inplanes: Tensor,
         config: DecoderConfig = DecoderConfig(),
-    ) -> PoseDecoder:
+    ) -> OutputDecoder:
         """Reference tables (rendered at ``config.z_ref``, cached in ``config.cache_dir``) and symmetry view
         masks built from the object models."""
         missing = [i for i in obj_ids if i not in models]
@@ -184,8 +189,9 @@ class PoseDecoder:
         return [Detections(*fields) for fields in zip(*parts)]
 
 
-class Detector:
-    """An ``SSD6D`` network plus its ``PoseDecoder``.
+class HypothesisDetector:
+    """Images -> ``Detections`` with pose hypothesis pools, unrefined: an ``SSD6D`` network plus its
+    ``OutputDecoder``.
 
     Args:
         model: the network; its classes, views and in-plane bins must match obj_ids, views, inplanes.
@@ -222,7 +228,7 @@ class Detector:
         self.K_default = (
             None if K_default is None else check_intrinsics(torch.as_tensor(K_default, dtype=torch.float32))
         )
-        self.decoder = PoseDecoder.from_models(
+        self.decoder = OutputDecoder.from_models(
             model.priors(self.image_size),
             self.image_size,
             obj_ids,
@@ -240,7 +246,7 @@ class Detector:
             raise ValueError(f"images must have shape (B, 3, H, W), got {tuple(images.shape)}")
         if K is None:
             if self.K_default is None:
-                raise ValueError("detect needs K: no intrinsics given and the Detector has no K_default")
+                raise ValueError("detect needs K: no intrinsics given and the HypothesisDetector has no K_default")
             K = self.K_default
         height, width = images.shape[-2:]
         device = next(self.model.parameters()).device

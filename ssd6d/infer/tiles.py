@@ -1,7 +1,7 @@
 """Detection on overlapping tiles: small objects seen at the size the network was trained on.
 
 A network trained on crops of a camera (``data.K``: its focal lengths, its principal point shifted; see
-``ssd6d.training.synthetic_data``) sees objects larger than when the whole image is shrunk to its input.
+``ssd6d.training.data_source``) sees objects larger than when the whole image is shrunk to its input.
 At test time the image is cut into an n x n grid of tiles with 50 % overlap, each ``2 / (n + 1)`` of the
 image's width and height, and each tile is detected as an image of its own: cropping keeps the camera, so
 a tile's K is the image's with the principal point moved by the tile's corner, and its poses are already

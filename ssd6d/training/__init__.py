@@ -1,4 +1,4 @@
-"""ssd6d.training: the pieces ``python -m ssd6d.train`` assembles — synthetic training data, batches with
+"""ssd6d.training: the pieces ``python -m ssd6d.train`` assembles — the source of its synthetic samples (``data_source``), batches with
 default-box targets, the training loop with validation, TensorBoard logging and checkpoints, and the
 DistributedDataParallel plumbing for torchrun."""
 
@@ -12,8 +12,8 @@ from ssd6d.training.batches import (
                                      validation_loader,
 )
 from ssd6d.training.checkpoints import resume_checkpoint_path
+from ssd6d.training.data_source import SyntheticTrainingData, check_dataset_objects
 from ssd6d.training.loop import NonFiniteLossError, Trainer, TrainSettings
-from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects
 from ssd6d.training.validation import ValidationResult, validate
 
 __all__ = ["CollateWithTargets", "ComposedBatches", "LoaderBatches", "NonFiniteLossError", "SyntheticTrainingData", "TrainSettings", "Trainer",

@@ -29,6 +29,12 @@ RESUME_FREE_META_KEYS = frozenset({"step", "dataset_root"})
 # what tells two objects' meshes apart in a checkpoint's object entries, cheaply
 OBJECT_IDENTITY_KEYS = ("diameter", "source_faces")
 ABSENT = "(absent)"
+# The data group's _target_ as older checkpoints store it in extra["data"] -> its name now: the module
+# training/synthetic_data.py became training/data_source.py (issue 28; the class kept its name). Resume checks
+# compare the new name, so those checkpoints (the shipped lmo.pt among them) still resume.
+RENAMED_DATA_TARGETS = {
+    "ssd6d.training.synthetic_data.SyntheticTrainingData": "ssd6d.training.data_source.SyntheticTrainingData",
+}
 
 
 def resume_checkpoint_path(path: str | Path) -> Path:
@@ -65,6 +71,12 @@ def object_identities(objects: list[dict] | None) -> dict | None:
     return {int(entry["obj_id"]): {key: entry[key] for key in OBJECT_IDENTITY_KEYS} for entry in objects}
 
 
+def renamed_data_target(data: dict) -> dict:
+    """Stored data settings with an old ``_target_`` under its current name (``RENAMED_DATA_TARGETS``)."""
+    target = data.get("_target_")
+    return {**data, "_target_": RENAMED_DATA_TARGETS[target]} if target in RENAMED_DATA_TARGETS else data
+
+
 def fixed_setting_changes(payload: dict, model_config: dict, meta: dict, data: dict | None,
                           objects: list[dict] | None) -> list[tuple[str, Any, Any]]:
     """What differs between checkpoint ``payload`` and a configured run in what a resume must keep. The data
@@ -81,7 +93,7 @@ def fixed_setting_changes(payload: dict, model_config: dict, meta: dict, data: d
     saved_data = (payload["extra"] or {}).get("data")
     if saved_data is not None and data is not None:
         # the view settings are compared in meta; files written before conf/views held them in data too
-        saved["data"] = fixed(saved_data, (*ViewConfig.META_KEYS, "views"))
+        saved["data"] = fixed(renamed_data_target(saved_data), (*ViewConfig.META_KEYS, "views"))
         configured["data"] = fixed(data, ("views",))
     saved_objects, configured_objects = object_identities(payload.get("objects")), object_identities(objects)
     if saved_objects is not None and configured_objects is not None:

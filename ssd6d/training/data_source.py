@@ -1,4 +1,5 @@
-"""Training and validation data: a BOP dataset's CAD models rendered into synthetic scenes.
+"""Where training and validation samples come from: a BOP dataset's CAD models rendered into synthetic scenes.
+(The scenes themselves are ``ssd6d.data.synthetic_scenes``'s; a written dataset ``ssd6d.data.synthetic_dataset``'s.)
 
 ``SyntheticTrainingData`` checks the dataset root and object ids first (cheap, before any mesh is loaded),
 then builds the labeler and scene generator. Training batches come one of three ways, named by ``batches``

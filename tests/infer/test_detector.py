@@ -1,4 +1,5 @@
-"""Detector / PoseDecoder / Detections: shapes, box scaling, empty results, symmetric masks, BOP estimates."""
+"""HypothesisDetector / OutputDecoder / Detections: shapes, box scaling, empty results, symmetric masks, BOP
+estimates."""
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ from ssd6d.data.bop import object_model_from_mesh, read_results_csv, write_resul
 from ssd6d.data.dataset import PoseLabeler, make_sample
 from ssd6d.data.network_input import resize_to_network_input
 from ssd6d.geometry.views import ViewConfig, inplane_angles, view_sphere
-from ssd6d.infer import DecoderConfig, Detections, Detector, PoseDecoder
+from ssd6d.infer import DecoderConfig, Detections, HypothesisDetector, OutputDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.ssd6d import SSD6D
@@ -32,7 +33,7 @@ def objects():
 def detector(objects, tmp_path_factory):
     torch.manual_seed(0)
     model = SSD6D(build_backbone("mobilenetv3_small_100"), 2, len(VIEWS), len(INPLANES))
-    return Detector(
+    return HypothesisDetector(
         model,
         [3, 7],
         objects,
@@ -72,7 +73,7 @@ def test_detection_resizes_an_image_as_training_samples_do(objects, detector):
 
 def test_threshold_one_gives_empty_detections(objects, detector):
     decoder = detector.decoder
-    decoder_none = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables,
+    decoder_none = OutputDecoder(decoder.priors, 96, [3, 7], decoder.tables,
                                config=DecoderConfig(score_threshold=1.0, top_views=3))
     dets = decoder_none.decode(detector.model(torch.rand(1, 3, 96, 96)), K, (640, 480))
     (d,) = dets
@@ -93,7 +94,7 @@ def test_boxes_are_scaled_back_to_the_original_image(detector):
         "inplanes": torch.tensor([1]),
     }
     outputs = oracle_outputs(decoder.priors, [gt], 2, len(VIEWS), len(INPLANES))
-    decoder_strict = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=0.5))
+    decoder_strict = OutputDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=0.5))
     (d,) = decoder_strict.decode(outputs, K, (640, 480))
     assert d.obj_ids.tolist() == [7]
     expected = torch.tensor([10 * 640 / 96, 20 * 480 / 96, 50 * 640 / 96, 80 * 480 / 96])
@@ -130,9 +131,9 @@ def test_pose_estimates_round_trip_through_bop_csv(detector, tmp_path):
 def test_bad_inputs(objects, detector):
     model = detector.model
     with pytest.raises(ValueError, match="model predicts"):
-        Detector(model, [3], objects, VIEWS, INPLANES, DecoderConfig(cache_dir=None))
+        HypothesisDetector(model, [3], objects, VIEWS, INPLANES, DecoderConfig(cache_dir=None))
     with pytest.raises(ValueError, match="no object model"):
-        Detector(model, [3, 9], objects, VIEWS, INPLANES, DecoderConfig(cache_dir=None))
+        HypothesisDetector(model, [3, 9], objects, VIEWS, INPLANES, DecoderConfig(cache_dir=None))
     with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
         detector.detect(torch.rand(3, 64, 64))
     with pytest.raises(ValueError, match="batch size"):
@@ -158,5 +159,5 @@ def test_off_axis_correction_is_on_by_default(detector):
     from ssd6d.configs import CONF_DIR
 
     assert detector.decoder.config.off_axis is True
-    assert PoseDecoder(detector.decoder.priors, 96, [3, 7], detector.decoder.tables).config.off_axis is True
+    assert OutputDecoder(detector.decoder.priors, 96, [3, 7], detector.decoder.tables).config.off_axis is True
     assert OmegaConf.load(Path(CONF_DIR) / "infer" / "default.yaml").off_axis is True

@@ -26,7 +26,7 @@ from ssd6d.geometry.camera import box_from_points, project_points, transform_poi
 from ssd6d.geometry.rotation import geodesic_angle, ray_relative_rotation
 from ssd6d.geometry.symmetry import assign_view_inplane, symmetry_rotations
 from ssd6d.geometry.views import EQUATOR_TOLERANCE, LEVEL3_COVERING_RADIUS, inplane_angles, view_sphere
-from ssd6d.infer import DecoderConfig, PoseDecoder
+from ssd6d.infer import DecoderConfig, OutputDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, default_boxes, linear_scales
 
@@ -188,7 +188,7 @@ def decoders(lmo_models, table_cache):
     def decoder(level, off_axis, box_fit_iterations=3):
         key = level, off_axis, box_fit_iterations
         if key not in made:
-            made[key] = PoseDecoder.from_models(
+            made[key] = OutputDecoder.from_models(
                 PRIORS,
                 S,
                 sorted(lmo_models),

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from ssd6d.geometry.camera import project_points
-from ssd6d.infer import DecoderConfig, Detections, Detector, PoseDecoder
+from ssd6d.infer import DecoderConfig, Detections, HypothesisDetector, OutputDecoder
 from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.infer.tiles import merge_tiles, tile_intrinsics, tile_windows
 
@@ -69,7 +69,7 @@ def test_a_box_decoded_in_a_tile_gives_the_pose_of_the_same_box_in_the_whole_ima
     """96 x 96 network input: the tile (96, 96)-(192, 192) at 1 px per network pixel, the whole 192 x 192
     image at 2; one object box of both gives the same camera-frame pose."""
     decoder = detector.decoder
-    strict = PoseDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=0.5))
+    strict = OutputDecoder(decoder.priors, 96, [3, 7], decoder.tables, config=DecoderConfig(score_threshold=0.5))
 
     def decode(box, K_image, size):
         gt = {"boxes": torch.tensor([box]), "labels": torch.tensor([1]), "views": torch.tensor([4]),
@@ -87,7 +87,7 @@ def test_a_box_decoded_in_a_tile_gives_the_pose_of_the_same_box_in_the_whole_ima
 
 
 def test_tiled_detection_returns_image_boxes(objects, detector, tmp_path):  # noqa: F811
-    tiled = Detector(detector.model, [3, 7], objects, VIEWS, INPLANES,
+    tiled = HypothesisDetector(detector.model, [3, 7], objects, VIEWS, INPLANES,
                      DecoderConfig(score_threshold=0.0, top_k=5, top_views=3, cache_dir=str(tmp_path)),
                      K_default=K, image_size=96, tiles=3)
     images = torch.rand(2, 3, 480, 640)
@@ -99,4 +99,4 @@ def test_tiled_detection_returns_image_boxes(objects, detector, tmp_path):  # no
     with pytest.raises(ValueError, match="batch size"):
         tiled.detect(images, K.expand(3, 3, 3))
     with pytest.raises(ValueError, match="tiles >= 1"):
-        Detector(detector.model, [3, 7], objects, VIEWS, INPLANES, tiles=0)
+        HypothesisDetector(detector.model, [3, 7], objects, VIEWS, INPLANES, tiles=0)

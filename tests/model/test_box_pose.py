@@ -11,7 +11,7 @@ import trimesh
 from ssd6d.data.bop import object_model_from_mesh
 from ssd6d.data.targets import assign_targets_batch
 from ssd6d.geometry.views import inplane_angles, view_sphere
-from ssd6d.infer import DecoderConfig, Detector
+from ssd6d.infer import DecoderConfig, HypothesisDetector
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.box_pose import jitter_boxes, square_boxes
@@ -122,7 +122,7 @@ def test_detector_pool_takes_its_views_from_the_box_head(tmp_path):
 
     model.box_pose_logits = one_hot_pose
     K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
-    detector = Detector(model, [3, 7], {3: mesh, 7: other}, views, inplanes,
+    detector = HypothesisDetector(model, [3, 7], {3: mesh, 7: other}, views, inplanes,
                         DecoderConfig(score_threshold=0.0, top_k=4, top_views=3, top_inplanes=1, off_axis=False,
                                       cache_dir=str(tmp_path)), K_default=K, image_size=S)
     dets = detector.detect(torch.rand(1, 3, 480, 640))[0]

@@ -95,3 +95,24 @@ def test_resume_path_from_run_directory_or_file(tmp_path):
     last.write_bytes(b"")
     assert resume_checkpoint_path(tmp_path) == last
     assert resume_checkpoint_path(last) == last
+
+
+def test_the_shipped_checkpoint_resumes_under_its_recipe_though_its_data_target_was_renamed():
+    """lmo.pt stores data._target_ = ssd6d.training.synthetic_data.SyntheticTrainingData, the module's old name;
+    resume checks read it as the current one, so +exp=lmo_cpu can continue it with no fixed setting changed."""
+    from hydra import compose, initialize_config_dir
+
+    from ssd6d.configs import CONF_DIR
+    from ssd6d.model.checkpoint import resolve_checkpoint
+    from ssd6d.train import data_settings
+    from ssd6d.training.checkpoints import fixed_setting_changes
+
+    payload = read_checkpoint(resolve_checkpoint("lmo"))
+    assert payload["extra"]["data"]["_target_"] == "ssd6d.training.synthetic_data.SyntheticTrainingData"
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=["+exp=lmo_cpu", "data.root=/any/lmo"])
+    data = data_settings(cfg.data)
+    assert data["_target_"] == "ssd6d.training.data_source.SyntheticTrainingData"
+    assert fixed_setting_changes(payload, payload["model_config"], payload["meta"], data, payload["objects"]) == []
+    assert fixed_setting_changes(payload, payload["model_config"], payload["meta"], {**data, "_target_": "x.Y"},
+                                 payload["objects"]) == [("data._target_", data["_target_"], "x.Y")]

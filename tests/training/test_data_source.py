@@ -1,4 +1,4 @@
-"""ssd6d.training.synthetic_data: early checks of the root and ids, labels config, online vs pre-generated."""
+"""ssd6d.training.data_source: early checks of the root and ids, labels config, online vs pre-generated."""
 
 import shutil
 
@@ -11,7 +11,7 @@ import trimesh
 from ssd6d.data.synthetic_scenes import scaled_kinect_K
 from ssd6d.io import write_camera_json
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches, LoaderBatches
-from ssd6d.training.synthetic_data import SyntheticTrainingData, check_dataset_objects
+from ssd6d.training.data_source import SyntheticTrainingData, check_dataset_objects
 
 TINY = dict(image_size=48, num_images=2, val_images=1, width=64, height=48, 
             views=dict(level=1, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0),
