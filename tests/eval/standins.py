@@ -1,5 +1,6 @@
-"""Minimal stand-ins with the fields ``evaluate_bop`` reads (ObjectModel, GtInstance, Frame, PoseEstimate of
-``ssd6d.data.bop``), so the metric tests build inputs without the loader."""
+"""Minimal stand-ins with the fields ``evaluate_bop`` reads (ObjectModel, GtInstance, Frame of ``ssd6d.data.bop``),
+so the metric tests build inputs without the loader; estimates are ``ssd6d.data.bop.PoseEstimate`` itself (``Est``),
+a plain record already."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from ssd6d.data.bop import PoseEstimate as Est  # noqa: F401  (the tests import it from here)
 
 
 @dataclass
@@ -34,13 +37,3 @@ class Frame:
     rgb_path: Path | None
     depth_path: Path | None
     instances: tuple = ()
-
-
-@dataclass
-class Est:
-    scene_id: int
-    im_id: int
-    obj_id: int
-    score: float
-    R: np.ndarray
-    t: np.ndarray
