@@ -15,12 +15,12 @@ demo: install check-egl
 
 install: $(STAMP)
 
-# Reinstalls only when pyproject.toml changed since the last install (or the venv is new).
+# Reinstalls only when pyproject.toml changed since the last install (or the venv is new). One pip run resolves
+# torch's pin and the package's dependencies together (the venv's own pip does: no upgrade round first), and
+# leaves what is already installed at a fitting version as it is.
 $(STAMP): pyproject.toml
 	@test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install --upgrade -q pip
-	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
-	$(PY) -m pip install -q -e '.[dev,launchers]'
+	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1 -e '.[dev,launchers]'
 	@touch $@
 
 check-egl: install

@@ -2,12 +2,10 @@
 steps, 2 test images with depth): one row per setting, pool sizes reach the detector, the unrefined pose
 does not depend on the pool, rgbd is skipped without depth, tables round-trip, bad settings are named."""
 
-import functools
 import shutil
-from pathlib import Path
 
 import pytest
-import torch
+from tiny_demo import tiny_demo_run
 
 from ssd6d import ablation
 from ssd6d.ablation import mean_over_objects, pool_ablation, read_ablation_csv
@@ -27,22 +25,6 @@ INFER = {
     "cache_dir": None,
 }
 
-
-@functools.cache
-def tiny_demo_run(base: Path) -> Path:
-    """A demo run of 4 training steps with a 2-image synthetic test split (test_data/, with depth), once."""
-    from test_demo import TINY
-
-    from ssd6d.demo import run_demo
-
-    run_dir = base / "tiny_demo_run"
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        run_demo([f"demo.run_dir={run_dir}", *TINY, "demo.real_frames.checkpoint=null"])
-    finally:
-        torch.set_num_threads(threads)
-    return run_dir
 
 
 

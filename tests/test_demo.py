@@ -1,16 +1,13 @@
-"""A short version of the demo path (make demo): train a few steps, test on held-out scenes, evaluate."""
+"""A short version of the demo path (make demo): train a few steps, test on held-out scenes, evaluate; (slow) then
+the shipped checkpoint on the real frames."""
 
 import numpy as np
+import pytest
+from tiny_demo import TINY, tiny_demo
 
 from ssd6d.data.bop import load_frames, read_results_csv
 from ssd6d.demo import demo_config, run_demo
 from ssd6d.model.checkpoint import read_checkpoint
-
-TINY = ["train.steps=4", "train.batch_size=2", "train.num_workers=0", "train.val_every=4", "train.log_every=2",
-        "train.checkpoint_every=2", "train.progress=false", "data.val_images=2", "data.compose.crop_size=48",
-        "data.compose.bank_view_level=0", "data.compose.workers=0",
-        "data.compose.num_lights=1", "data.compose.cache_dir=null", "demo.test_images=2",
-        "infer.score_threshold=0.0", "infer.top_k=2", "demo.real_frames.refine=none"]
 
 
 def test_the_demo_defaults_fit_its_time_budget():
@@ -21,8 +18,26 @@ def test_the_demo_defaults_fit_its_time_budget():
     assert (cfg.demo.test_width, cfg.demo.test_height) == (640, 480) == (4 * cfg.data.width, 4 * cfg.data.height)
 
 
-def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
+def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path_factory):
+    check_the_synthetic_test(*tiny_demo(tmp_path_factory.getbasetemp()))
+
+
+@pytest.mark.slow
+def test_short_demo_then_tests_the_shipped_checkpoint_on_the_real_frames(tmp_path):
     report = run_demo([f"demo.run_dir={tmp_path}", *TINY])
+    check_the_synthetic_test(tmp_path, report)
+    real = tmp_path / "real_frames"
+    assert sorted(p.name for p in (real / "overlays").glob("*.png")) == [
+        "000002_000003.png", "000002_000008.png", "000002_000017.png"]
+    real_estimates = read_results_csv(real / "results.csv")
+    assert {e.im_id for e in real_estimates} <= {3, 8, 17}
+    assert len(real_estimates) > 3 * 2  # decoded as the checkpoint stores (top 20), not as the demo's top 2
+    assert report["real_frames"]["bop"]["targets_count"] > 0
+    assert len(report["real_frames"]["stages"]) == report["real_frames"]["bop"]["targets_count"]
+
+
+def check_the_synthetic_test(tmp_path, report):
+    """A demo run's checkpoint, logs, synthetic test split, overlays, results, metrics and stage report."""
     assert (tmp_path / "checkpoints" / "best.pt").is_file()
     assert any((tmp_path / "tensorboard").iterdir())
     frames = load_frames(tmp_path / "test_data", "test")
@@ -45,12 +60,3 @@ def test_short_demo_leaves_checkpoint_logs_overlays_and_metrics(tmp_path):
     # the stage report of every valid target of the test scenes
     assert (tmp_path / "eval" / "stages.md").is_file() and (tmp_path / "eval" / "stage_recall.png").is_file()
     assert len(report["stages"]) == report["bop"]["targets_count"]
-    # then the shipped LM-O checkpoint on the three shipped real frames
-    real = tmp_path / "real_frames"
-    assert sorted(p.name for p in (real / "overlays").glob("*.png")) == [
-        "000002_000003.png", "000002_000008.png", "000002_000017.png"]
-    real_estimates = read_results_csv(real / "results.csv")
-    assert {e.im_id for e in real_estimates} <= {3, 8, 17}
-    assert len(real_estimates) > 3 * 2  # decoded as the checkpoint stores (top 20), not as the demo's top 2
-    assert report["real_frames"]["bop"]["targets_count"] > 0
-    assert len(report["real_frames"]["stages"]) == report["real_frames"]["bop"]["targets_count"]

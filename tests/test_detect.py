@@ -322,6 +322,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(setu
     assert not any(locked.iterdir())
 
 
+@pytest.mark.slow  # a subprocess imports the whole package; the in-process tests above check the error
 def test_the_command_line_names_an_output_folder_it_cannot_make_without_a_traceback(setup, tmp_path):
     (tmp_path / "a_file").write_text("")
     _, checkpoint, images = setup

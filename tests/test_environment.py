@@ -41,12 +41,15 @@ def run_fresh(code: str) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
+# Each order is a fresh interpreter importing torch (~7 s): the first stays in the default suite, the others are slow.
 @pytest.mark.parametrize("before, after", [
     # rendering in a process that imports the refinement (torch._dynamo, triton) only afterwards
-    ([], ["ssd6d.refine"]),
-    ([], ["ssd6d.pipeline"]),  # the network (timm imports torch._dynamo too)
-    (["ssd6d.detect", "ssd6d.data.synthetic_scenes"], ["ssd6d.refine.robust_lm"]),
-], ids=["render-then-refine", "render-then-network", "entry-point-first"])
+    pytest.param([], ["ssd6d.refine"], id="render-then-refine"),
+    # the network (timm imports torch._dynamo too)
+    pytest.param([], ["ssd6d.pipeline"], id="render-then-network", marks=pytest.mark.slow),
+    pytest.param(["ssd6d.detect", "ssd6d.data.synthetic_scenes"], ["ssd6d.refine.robust_lm"], id="entry-point-first",
+                 marks=pytest.mark.slow),
+])
 def test_render_then_refine_works_in_any_import_order(before, after):
     imports = lambda names: "".join(f"import {name}\n" for name in names)
     code = imports(before) + RENDER + ENVIRONMENT + imports(after) + JACOBIAN + "print('done')"

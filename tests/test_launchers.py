@@ -56,6 +56,7 @@ def test_local_launcher_composes_to_joblib_with_two_jobs():
     assert launcher.n_jobs == 2 and launcher.prefer == "processes"
 
 
+@pytest.mark.slow  # a subprocess composes and submits the sweep
 def test_slurm_sweep_of_train_becomes_one_sbatch_array(tmp_path):
     """``python -m ssd6d.train -m hydra/launcher=slurm ...`` as on a login node, with an ``sbatch`` that keeps
     the script it is given and refuses it: the array, resources and command are those of the config."""

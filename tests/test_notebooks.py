@@ -9,8 +9,9 @@ from pathlib import Path
 import nbformat
 import pytest
 from nbclient import NotebookClient
-from test_ablation import INFER, tiny_demo_run
+from test_ablation import INFER
 from test_sweeps import tiny_multirun
+from tiny_demo import tiny_demo_run
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 KERNEL = "ssd6d-test-python"
@@ -53,6 +54,7 @@ def outputs(nb, kind: str) -> list[str]:
     return found
 
 
+@pytest.mark.slow  # a kernel runs a training sweep; tests/test_sweeps.py checks the table it reads
 def test_loss_weight_notebook_tables_and_plots_a_tiny_sweep(kernel_env, tmp_path, tmp_path_factory):
     sweep = tiny_multirun(tmp_path_factory.getbasetemp())
     kernel_env.setenv("SSD6D_SWEEP_DIR", str(sweep))
@@ -65,6 +67,7 @@ def test_loss_weight_notebook_tables_and_plots_a_tiny_sweep(kernel_env, tmp_path
     assert len(outputs(nb, "image/png")) == 1
 
 
+@pytest.mark.slow  # a kernel runs the ablation, which tests/test_ablation.py checks
 def test_pool_notebook_runs_the_ablation_and_plots_it(kernel_env, tmp_path, tmp_path_factory):
     run = tiny_demo_run(tmp_path_factory.getbasetemp())
     out = tmp_path / "ablation"

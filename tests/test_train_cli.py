@@ -163,6 +163,7 @@ def test_a_resumed_cli_run_with_photometric_augmentation_equals_an_unbroken_one(
     assert [name for name, value in expected.items() if not torch.equal(resumed[name], value)] == []
 
 
+@pytest.mark.slow  # a subprocess trains two jobs; the launcher tests keep the sweep's composition in the default suite
 def test_multirun_sweep_gives_each_job_its_own_run(tmp_path, toy_root):
     sweep = tmp_path / "multirun"
     command = [sys.executable, "-m", "ssd6d.train", "-m", "+exp=demo", f"data.root={toy_root}", "data.obj_ids=null",
@@ -179,6 +180,7 @@ def test_multirun_sweep_gives_each_job_its_own_run(tmp_path, toy_root):
         assert model.num_classes == 2 and model.num_inplanes == 5
 
 
+@pytest.mark.slow  # torchrun starts two training processes
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch without distributed support")
 def test_torchrun_two_cpu_processes(tmp_path, toy_root):
     run_dir = tmp_path / "ddp"

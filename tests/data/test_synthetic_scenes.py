@@ -232,7 +232,8 @@ def _labels(batch):
     return [(t["obj_ids"].tolist(), t["views"].tolist(), t["inplanes"].tolist()) for t in batch[1]]
 
 
-@pytest.mark.parametrize("context", ["fork", "spawn"])
+# spawn-started workers import the package anew (slow); forked ones are where a parent's context is a trap
+@pytest.mark.parametrize("context", ["fork", pytest.param("spawn", marks=pytest.mark.slow)])
 def test_dataloader_workers_render_after_parent_made_a_gl_context(context):
     generator = SceneGenerator(toy_models(), CONFIG)
     generator.generate(0, 0)  # the parent now holds an EGL context: the trap for forked workers
@@ -246,6 +247,7 @@ def test_dataloader_workers_render_after_parent_made_a_gl_context(context):
         assert _labels(got) == _labels(want)
 
 
+@pytest.mark.slow  # two spawn-started render processes
 def test_parallel_writer_matches_serial(generator, tmp_path):
     generator.generate(0, 0)  # a parent context exists here too
     write_synthetic_dataset(tmp_path / "par", generator, num_images=4, seed=2, workers=2, progress=False)

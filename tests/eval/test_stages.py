@@ -151,7 +151,7 @@ def test_rows_group_by_object_and_visible_fraction(tmp_path):
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    from test_ablation import tiny_demo_run
+    from tiny_demo import tiny_demo_run
 
     return tiny_demo_run(tmp_path_factory.getbasetemp())
 

@@ -76,6 +76,7 @@ def test_bad_configurations_are_refused():
         ViewBankConfig(crop_size=4)
 
 
+@pytest.mark.slow  # spawn-started render processes
 def test_worker_processes_render_the_same_bank(meshes, bank):
     parallel = view_bank.render_view_bank(meshes, CONFIG, progress=False, workers=2)
     assert torch.equal(parallel.alpha, bank.alpha)

@@ -19,7 +19,8 @@ S, STEPS = 96, 80
 VIEWS = ViewConfig(level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0, inplane_step_deg=15.0)
 
 
-@pytest.mark.parametrize("box_pose", [None, "crop"])
+# the box pose head ("crop") overfits as well, at twice the cost (slow)
+@pytest.mark.parametrize("box_pose", [None, pytest.param("crop", marks=pytest.mark.slow)])
 def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path, box_pose):
     models = load_models(lmo_dir, obj_ids=[1, 5])  # ape and can, neither symmetric
     config = SceneConfig(width=128, height=96, max_objects=2, distance_range=(0.3, 0.45), min_visib_pixels=20,
