@@ -15,7 +15,8 @@ without them, so no unlabelled object is left in the image.
 
 A scene is a pure function of ``(seed, index)``: the generator is deterministic and parallel workers
 never need to coordinate. Scenes are made here and used in memory (training's online and validation renders);
-``ssd6d.data.synthetic_dataset`` writes them as a BOP folder (``python -m ssd6d.synth``). Conventions as in ``ssd6d``: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
+``ssd6d.data.synthetic_dataset`` writes them as a BOP folder (``python -m ssd6d.synth``). Conventions as in
+``ssd6d``: metres, ``x_cam = R @ x_model + t``, OpenCV camera.
 """
 
 from __future__ import annotations
