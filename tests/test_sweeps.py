@@ -142,6 +142,7 @@ def test_jobs_sort_by_number_and_bad_folders_are_named(tmp_path):
         collect_sweep(tmp_path / "bad")
 
 
+@pytest.mark.slow  # a subprocess trains two jobs; the hand-made sweeps above check the collection itself
 def test_a_real_tiny_multirun_collects_one_row_per_job(tmp_path_factory, capsys):
     sweep = tiny_multirun(tmp_path_factory.getbasetemp())
     rows = collect_sweep(sweep)

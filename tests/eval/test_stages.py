@@ -195,7 +195,9 @@ def test_diagnose_with_a_first_hypothesis_verification_reports_chosen_equal_to_t
 
     real = pipeline.refine_and_select
     monkeypatch.setattr(pipeline, "refine_and_select", first_hypothesis)
-    records = diagnose(demo_run, tmp_path, "refine=rgb", "refine.depth_search=0", "refine.rgb.n_rounds=1")["records"]
+    # coarse templates (42 views, not 642): what is checked is which pose is chosen, not how well it aligns
+    records = diagnose(demo_run, tmp_path, "refine=rgb", "refine.depth_search=0", "refine.rgb.n_rounds=1",
+                       "refine.templates.view_level=1")["records"]
     detected = [r for r in records if r.detected]
     assert detected, "the tiny run detects nothing at threshold 0"
     for r in detected:
