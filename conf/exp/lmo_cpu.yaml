@@ -43,8 +43,9 @@ model:
   image_size: 256
   trainable_stages: 0
   head_channels: 128
-  box_pose: null          # views from the SSD heads: with the box pose head (crop, 2600 steps) the real frames read
-                          # AR_MSSD 0.102 / AR_MSPD 0.254 against this recipe's 0.132 / 0.297 (docs/lmo_cpu.md)
+  box_pose: null          # views from the SSD heads: the box pose head per class (5000 steps) gets 0.265 of the
+                          # validation views right against 0.174, but chooses no better on held-out cluttered scenes
+                          # (approx. AR_MSSD 0.284 against 0.282) and worse on the real frames (docs/lmo_cpu.md)
   scales: null            # SSD's 0.1..0.9: LM-O objects are 30-140 px of a 256 px tile
 
 torch_threads: 1
