@@ -55,7 +55,7 @@ def box_logits(model, images: torch.Tensor, boxes: list[torch.Tensor], classes: 
     image_idx, flat = flat_boxes(boxes)
     with torch.no_grad():
         maps = {"pose_maps": model.backbone_maps(images, NUM_MAPS)} if model.box_pose.source == "roi" else {}
-    return model.box_pose_logits(images, maps, image_idx, flat, classes)
+    return model.box_pose_logits(images, maps, image_idx, flat, classes)[:2]
 
 
 def instances(ground_truth: list[dict], min_visib: float = 0.0) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -11,6 +11,9 @@ With a box pose head (``ssd6d.model.box_pose``) the predictions also hold ``box_
 ``box_inplane_logits`` (N, R) of the N training instances, and ``forward`` gets their ``box_targets`` (views (N,),
 in-plane bins (N,)): ``total`` adds ``beta loss_box_view + gamma loss_box_inplane``, cross-entropies averaged
 over the instances. The SSD heads' view terms stay (the single-shot decision is still trained and measured).
+With ``box_refine`` the predictions hold ``box_deltas`` (N, 4) and ``box_targets`` a third tensor, the deltas
+from each (jittered) training box to the instance's box: ``total`` adds ``alpha loss_box_fit`` (smooth L1 summed
+over the 4 corners, averaged over the instances).
 
 Hard-negative mining, per image: the negatives with the highest background cross-entropy,
 ``floor(neg_pos_ratio * num_positives)`` of them (1:2 by default). An image without positives (no
@@ -67,7 +70,7 @@ class SSD6DLoss(nn.Module):
         self.neg_pos_ratio, self.negatives_per_empty_image = neg_pos_ratio, negatives_per_empty_image
 
     def forward(self, predictions: dict[str, torch.Tensor], targets: Targets,
-                box_targets: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+                box_targets: tuple[torch.Tensor, ...] | None = None) -> dict[str, torch.Tensor]:
         cls_logits = predictions["cls_logits"]
         if (
             cls_logits.shape[:2] != targets.labels.shape
@@ -110,11 +113,21 @@ class SSD6DLoss(nn.Module):
         if "box_view_logits" in predictions:
             if box_targets is None:
                 raise ValueError("the network has a box pose head: give box_targets (views, inplanes) of its boxes")
-            views, inplanes = box_targets
+            views, inplanes = box_targets[:2]
+            refine = "box_deltas" in predictions
+            if refine and len(box_targets) < 3:
+                raise ValueError("the box pose head refines boxes: give box_targets (views, inplanes, box deltas)")
             if len(views):
                 parts["loss_box_view"] = F.cross_entropy(predictions["box_view_logits"], views)
                 parts["loss_box_inplane"] = F.cross_entropy(predictions["box_inplane_logits"], inplanes)
+                if refine:
+                    parts["loss_box_fit"] = F.smooth_l1_loss(predictions["box_deltas"], box_targets[2],
+                                                             reduction="sum") / len(views)
             else:  # no instance in the batch: zero, still in the graph
                 parts["loss_box_view"] = parts["loss_box_inplane"] = total * 0
+                if refine:
+                    parts["loss_box_fit"] = total * 0
             total = total + self.beta * parts["loss_box_view"] + self.gamma * parts["loss_box_inplane"]
+            if refine:
+                total = total + self.alpha * parts["loss_box_fit"]
         return dict(total=total, **parts, num_pos=num_pos)

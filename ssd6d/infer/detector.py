@@ -34,6 +34,7 @@ from ssd6d.infer.detections import Detections
 from ssd6d.infer.pool import hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
 from ssd6d.infer.tiles import merge_tiles, tile_intrinsics, tile_windows
+from ssd6d.model.box_pose import BoxPose, apply_box_deltas
 from ssd6d.model.ssd6d import SSD6D
 
 OUTPUT_KEYS = ("cls_logits", "view_logits", "inplane_logits", "box_offsets")
@@ -130,13 +131,14 @@ class OutputDecoder:
 
     def decode(
         self, outputs: Mapping[str, Tensor], K: Tensor, image_size: tuple[int, int],
-        pose_logits: Callable[[BoxDetections], tuple[Tensor, Tensor]] | None = None,
+        pose_logits: Callable[[BoxDetections], BoxPose] | None = None,
     ) -> list[Detections]:
         """Detections of a batch from network outputs (``SSD6D.forward``'s dict, (B, A, ...)).
 
         K: (B, 3, 3) or (3, 3) intrinsics of the original images; image_size: their (W, H).
         pose_logits: the kept boxes (``BoxDetections``, network-input pixels) -> their view (N, V) and
-        in-plane (N, R) logits (a box pose head's); None = the SSD heads' at each box's default box.
+        in-plane (N, R) logits (a box pose head's ``BoxPose``; with ``box_deltas`` the boxes are corrected by
+        them before the translation is taken from them); None = the SSD heads' at each box's default box.
         """
         missing = [key for key in OUTPUT_KEYS if key not in outputs]
         if missing:
@@ -161,7 +163,10 @@ class OutputDecoder:
             view_logits = outputs["view_logits"][kept.image_idx, kept.prior_idx]
             inplane_logits = outputs["inplane_logits"][kept.image_idx, kept.prior_idx]
         else:
-            view_logits, inplane_logits = pose_logits(kept)
+            view_logits, inplane_logits, deltas = pose_logits(kept)
+            if deltas is not None:
+                # clipped to the input, as the training boxes were
+                kept = kept._replace(boxes=apply_box_deltas(kept.boxes, deltas).clamp(0, self.input_size))
         width, height = image_size
         scale = kept.boxes.new_tensor([width, height, width, height]) / self.input_size
         boxes = kept.boxes * scale
@@ -273,7 +278,7 @@ class HypothesisDetector:
         outputs = self.model(network_input)
         pose_logits = None
         if getattr(self.model, "box_pose", None) is not None:
-            def pose_logits(kept: BoxDetections) -> tuple[Tensor, Tensor]:
+            def pose_logits(kept: BoxDetections) -> BoxPose:
                 return self.model.box_pose_logits(network_input, outputs, kept.image_idx, kept.boxes, kept.labels)
         return self.decoder.decode(outputs, K, image_size, pose_logits)
 

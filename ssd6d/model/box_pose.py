@@ -13,6 +13,11 @@ and docs/view_accuracy.md). Where the features come from (``source``):
   ``crop_size`` pixels; the backbone runs again on these crops, so every object fills its input;
 - ``"roi"``: the backbone's maps of the whole image (the SSD heads' pass); no second pass.
 
+With ``refine_box`` the head also regresses each box's corners towards the object's whole box (issue 26: the
+depth comes from the box, and the SSD heads' boxes put it 7-11 % off): ``box_deltas`` (N, 4), each corner's
+move in units of ``DELTA_UNIT`` x the box's width or height (``box_deltas``, ``apply_box_deltas``). It sees
+the object at ``crop_size`` pixels, where the SSD heads regress from one cell of a coarse map.
+
 Boxes are xyxy pixels of the network input, one (n_i, 4) tensor per image or a flat (N, 4) tensor with its
 (N,) image indices. The labels are the SSD heads' (ray-relative view and in-plane, ``ssd6d.data.dataset``):
 cutting a crop out of the image does not change how the object looks.
@@ -21,6 +26,7 @@ cutting a crop out of the image does not change how the object looks.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -31,6 +37,31 @@ NUM_MAPS = 3        # the backbone's maps used: its three finest (stride 8, 16, 
 ROI_SIZE = 6        # RoIAlign samples per side
 CROP_MARGIN = 1.15  # a crop's side over the box's longer side: the whole outline, with some context
 TRAINING_JITTER = 0.1  # training boxes' corners move by up to this share of the box: a detector's boxes
+DELTA_UNIT = TRAINING_JITTER  # box deltas in units of the training jitter: targets of order 1 for smooth L1
+
+
+class BoxPose(NamedTuple):
+    """The box pose head's outputs for N boxes: view (N, V) and in-plane (N, R) logits, and with
+    ``refine_box`` the corner deltas (N, 4) towards the object's box (else None)."""
+
+    view_logits: Tensor
+    inplane_logits: Tensor
+    box_deltas: Tensor | None = None
+
+
+def box_sizes(boxes: Tensor) -> Tensor:
+    """(N, 4) xyxy -> (N, 4) the width, height, width, height of each box (the units of its corners' deltas)."""
+    return (boxes[:, 2:] - boxes[:, :2]).repeat(1, 2)
+
+
+def box_deltas(boxes: Tensor, targets: Tensor) -> Tensor:
+    """The corner deltas (N, 4) that move ``boxes`` onto ``targets`` (both (N, 4) xyxy)."""
+    return (targets - boxes) / (box_sizes(boxes) * DELTA_UNIT)
+
+
+def apply_box_deltas(boxes: Tensor, deltas: Tensor) -> Tensor:
+    """``boxes`` (N, 4) xyxy moved by ``deltas`` (N, 4): the inverse of ``box_deltas``."""
+    return boxes + deltas * box_sizes(boxes) * DELTA_UNIT
 
 
 def square_boxes(boxes: Tensor, margin: float = CROP_MARGIN) -> Tensor:
@@ -52,7 +83,8 @@ def flat_boxes(boxes: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
 
 
 class BoxPoseHead(nn.Module):
-    """View and in-plane logits of boxes: ``forward(images, maps, image_idx, boxes, labels, backbone)``.
+    """View and in-plane logits (and with ``refine_box`` corner deltas) of boxes:
+    ``forward(images, maps, image_idx, boxes, labels, backbone)`` -> ``BoxPose``.
 
     Args:
         in_channels: channels of the backbone's ``NUM_MAPS`` finest maps.
@@ -60,11 +92,13 @@ class BoxPoseHead(nn.Module):
         source: ``"crop"`` or ``"roi"`` (module docstring).
         crop_size: the crops' side in pixels (``source="crop"``).
         per_class: views and in-plane angles per class, chosen by each box's label (else shared by all classes).
+        refine_box: also regress each box's corners towards the object's box (shared by all classes).
         width: the convolutions' channels.
     """
 
     def __init__(self, in_channels: Sequence[int], num_classes: int, num_views: int, num_inplanes: int,
-                 source: str = "crop", crop_size: int = 96, per_class: bool = False, width: int = 128):
+                 source: str = "crop", crop_size: int = 96, per_class: bool = False, refine_box: bool = False,
+                 width: int = 128):
         super().__init__()
         if source not in SOURCES:
             raise ValueError(f"box_pose source must be one of {SOURCES}, got {source!r}")
@@ -82,15 +116,17 @@ class BoxPoseHead(nn.Module):
         self.num_sets = num_classes if per_class else 1  # sets of view / in-plane outputs
         self.view = nn.Linear(256, self.num_sets * num_views)
         self.inplane = nn.Linear(256, self.num_sets * num_inplanes)
+        self.box = nn.Linear(256, 4) if refine_box else None
 
     def forward(self, images: Tensor, maps: Sequence[Tensor] | None, image_idx: Tensor, boxes: Tensor, labels: Tensor,
-                backbone: Callable[[Tensor], Sequence[Tensor]]) -> tuple[Tensor, Tensor]:
+                backbone: Callable[[Tensor], Sequence[Tensor]]) -> BoxPose:
         """images: (B, 3, S, S) the network input; maps: its backbone maps (needed for ``"roi"``);
         image_idx (N,), boxes (N, 4) xyxy input pixels, labels (N,) their 0-based foreground classes (read
         with ``per_class`` only);
-        backbone: images -> maps (for ``"crop"``). Returns view_logits (N, V), inplane_logits (N, R)."""
+        backbone: images -> maps (for ``"crop"``)."""
         if len(boxes) == 0:
-            return images.new_zeros(0, self.num_views), images.new_zeros(0, self.num_inplanes)
+            return BoxPose(images.new_zeros(0, self.num_views), images.new_zeros(0, self.num_inplanes),
+                           None if self.box is None else images.new_zeros(0, 4))
         size = images.shape[-1]
         if self.source == "crop":
             crops = roi_align(images, rois(image_idx, square_boxes(boxes)), self.crop_size, aligned=True)
@@ -106,12 +142,12 @@ class BoxPoseHead(nn.Module):
         sets = labels if self.num_sets > 1 else torch.zeros_like(labels)
         views = self.view(h).view(len(h), self.num_sets, self.num_views)[rows, sets]
         inplanes = self.inplane(h).view(len(h), self.num_sets, self.num_inplanes)[rows, sets]
-        return views, inplanes
+        return BoxPose(views, inplanes, None if self.box is None else self.box(h))
 
 
 def jitter_boxes(boxes: Tensor, generator: torch.Generator | None = None, amount: float = 0.1) -> Tensor:
     """(N, 4) boxes with each corner moved by up to ``amount`` of the box's width or height, uniformly: the
     boxes a detector gives (IoU with the truth mostly above 0.7), so training sees them."""
-    size = (boxes[:, 2:] - boxes[:, :2]).repeat(1, 2)
+    size = box_sizes(boxes)
     noise = torch.rand(boxes.shape, generator=generator).to(boxes) * 2 - 1
     return boxes + noise * amount * size

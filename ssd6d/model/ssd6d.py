@@ -14,7 +14,8 @@ With a box pose head (``box_pose="crop"`` or ``"roi"``, ``ssd6d.model.box_pose``
 angles come from it instead, per detected box: ``forward`` also returns ``pose_maps`` (the backbone's maps, for
 ``box_pose_logits``), and given ``boxes`` (one (n_i, 4) tensor per image, xyxy input pixels: the training
 instances) and their ``box_labels`` (one (n_i,) tensor of 0-based foreground classes per image)
-``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R) of them, images in order.
+``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R) of them, images in order (with ``box_refine`` also
+``box_deltas`` (N, 4), ``ssd6d.model.box_pose.box_deltas``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import torch
 from torch import nn
 
 from ssd6d.model.backbone import BACKBONES, FreezableBackbone, build_backbone
-from ssd6d.model.box_pose import NUM_MAPS, BoxPoseHead, flat_boxes
+from ssd6d.model.box_pose import NUM_MAPS, BoxPose, BoxPoseHead, flat_boxes
 from ssd6d.model.heads import PredictionHeads
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, boxes_per_location, default_boxes, linear_scales
 
@@ -35,7 +36,8 @@ class SSD6D(nn.Module):
     the boxes per location; ``scales`` (maps + 1 fractions of the image side) default to ``linear_scales``;
     ``head_channels``: see ``PredictionHeads`` (0 = the paper's single 3x3 convolution per map);
     ``box_pose``: None (the paper's: views from the SSD heads), ``"crop"`` or ``"roi"`` (``BoxPoseHead``, with
-    crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``).
+    crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``, and with ``box_refine`` a
+    correction of each box that the translation then comes from).
     """
 
     def __init__(
@@ -50,8 +52,11 @@ class SSD6D(nn.Module):
         box_pose: str | None = None,
         box_pose_crop: int = 96,
         box_pose_per_class: bool = False,
+        box_refine: bool = False,
     ):
         super().__init__()
+        if box_refine and box_pose is None:
+            raise ValueError("box_refine needs a box pose head (box_pose: crop or roi)")
         num_maps = len(backbone.out_channels)
         if aspect_ratios is None:
             if num_maps != len(DEFAULT_ASPECT_RATIOS):
@@ -77,7 +82,7 @@ class SSD6D(nn.Module):
         )
         self.box_pose = (None if box_pose is None else
                          BoxPoseHead(backbone.out_channels, num_classes, num_views, num_inplanes, box_pose,
-                                     box_pose_crop, box_pose_per_class))
+                                     box_pose_crop, box_pose_per_class, box_refine))
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
         self._priors: dict[int, torch.Tensor] = {}
@@ -127,14 +132,17 @@ class SSD6D(nn.Module):
             outputs["pose_maps"] = maps[:NUM_MAPS]
             if boxes is not None:
                 image_idx, flat = flat_boxes(boxes)
-                outputs["box_view_logits"], outputs["box_inplane_logits"] = self.box_pose_logits(
-                    images, outputs, image_idx, flat, torch.cat(list(box_labels)).long())
+                pose = self.box_pose_logits(images, outputs, image_idx, flat, torch.cat(list(box_labels)).long())
+                outputs["box_view_logits"], outputs["box_inplane_logits"] = pose.view_logits, pose.inplane_logits
+                if pose.box_deltas is not None:
+                    outputs["box_deltas"] = pose.box_deltas
         return outputs
 
     def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor, boxes: torch.Tensor,
-                        labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """View (N, V) and in-plane (N, R) logits of boxes (N, 4) xyxy in images[image_idx] (the network input
-        that gave ``outputs``) of 0-based classes ``labels`` (N,), from the box pose head."""
+                        labels: torch.Tensor) -> BoxPose:
+        """View (N, V) and in-plane (N, R) logits (and with ``box_refine`` corner deltas (N, 4)) of boxes (N, 4)
+        xyxy in images[image_idx] (the network input that gave ``outputs``) of 0-based classes ``labels`` (N,),
+        from the box pose head."""
         if self.box_pose is None:
             raise ValueError("this network has no box pose head (box_pose=None): its views come from the SSD heads")
         return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes, labels,
@@ -156,13 +164,14 @@ def build_ssd6d(
     box_pose: str | None = None,
     box_pose_crop: int = 96,
     box_pose_per_class: bool = False,
+    box_refine: bool = False,
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
-    ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop`` and
-    ``box_pose_per_class`` as in ``SSD6D``. Raises ValueError for an input too small for the backbone."""
+    ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
+    ``box_pose_per_class`` and ``box_refine`` as in ``SSD6D``. Raises ValueError for an input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
     kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}
@@ -171,4 +180,4 @@ def build_ssd6d(
     )
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
-                 box_pose_crop, box_pose_per_class)
+                 box_pose_crop, box_pose_per_class, box_refine)

@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ssd6d.data.dataset import collate_detection
 from ssd6d.data.targets import Targets, assign_targets_batch
-from ssd6d.model.box_pose import jitter_boxes
+from ssd6d.model.box_pose import box_deltas, jitter_boxes
 
 
 class TrainingBatch(NamedTuple):
@@ -32,17 +32,17 @@ class TrainingBatch(NamedTuple):
 
 
 def instance_pose_targets(ground_truth: list[dict], device: torch.device | str, jitter: float = 0.0
-                          ) -> tuple[list[torch.Tensor], list[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+                          ) -> tuple[list[torch.Tensor], list[torch.Tensor], tuple[torch.Tensor, ...]]:
     """The instances of a batch for a box pose head (``ssd6d.model.box_pose``): their boxes, one (n_i, 4) tensor
     per image on ``device`` (corners moved by up to ``jitter`` of the box size, ``jitter_boxes``: a detector's
-    boxes), their 0-based classes, one (n_i,) tensor per image, and their (views (N,), inplanes (N,)) labels,
-    images in order."""
-    boxes = [g["boxes"].float() for g in ground_truth]
-    if jitter > 0:
-        boxes = [jitter_boxes(b, amount=jitter) for b in boxes]
+    boxes), their 0-based classes, one (n_i,) tensor per image, and their (views (N,), inplanes (N,),
+    box deltas (N, 4): from each given box to the instance's, ``box_deltas``) labels, images in order."""
+    truth = [g["boxes"].float() for g in ground_truth]
+    boxes = [jitter_boxes(b, amount=jitter) for b in truth] if jitter > 0 else truth
     classes = [(g["labels"] - 1).to(device) for g in ground_truth]
     labels = tuple(torch.cat([g[key] for g in ground_truth]).to(device) for key in ("views", "inplanes"))
-    return [b.to(device) for b in boxes], classes, labels
+    deltas = box_deltas(torch.cat(boxes), torch.cat(truth)).to(device) if truth else torch.zeros(0, 4, device=device)
+    return [b.to(device) for b in boxes], classes, (*labels, deltas)
 
 
 class CollateWithTargets:

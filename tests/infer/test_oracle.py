@@ -182,7 +182,7 @@ def summary(name, result):
 
 @pytest.fixture(scope="module")
 def decoders(lmo_models, table_cache):
-    """PoseDecoders per (view level, off-axis) over the eight LM-O objects."""
+    """OutputDecoders per (view level, off-axis) over the eight LM-O objects."""
     made = {}
 
     def decoder(level, off_axis, box_fit_iterations=3):

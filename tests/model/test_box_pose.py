@@ -14,16 +14,16 @@ from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, HypothesisDetector
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.backbone import build_backbone
-from ssd6d.model.box_pose import jitter_boxes, square_boxes
+from ssd6d.model.box_pose import BoxPose, apply_box_deltas, box_deltas, jitter_boxes, square_boxes
 from ssd6d.model.ssd6d import SSD6D, build_ssd6d
 
 S = 96
 
 
-def small_model(source: str, per_class: bool = False) -> SSD6D:
+def small_model(source: str, per_class: bool = False, refine_box: bool = False) -> SSD6D:
     torch.manual_seed(0)
     return SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose=source,
-                 box_pose_crop=64, box_pose_per_class=per_class).eval()
+                 box_pose_crop=64, box_pose_per_class=per_class, box_refine=refine_box).eval()
 
 
 def test_square_boxes_keep_the_centre_and_take_the_longer_side():
@@ -47,7 +47,7 @@ def test_boxes_get_their_own_logits_in_image_order(source, per_class):
     with torch.no_grad():
         outputs = model(images, boxes, classes)
         assert outputs["box_view_logits"].shape == (3, 25) and outputs["box_inplane_logits"].shape == (3, 5)
-        alone, _ = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1], torch.tensor([1]))
+        alone = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1], torch.tensor([1])).view_logits
         other = model.box_pose_logits(images, outputs, torch.tensor([0]), boxes[1], torch.tensor([1]))[0]
         as_class_0 = model.box_pose_logits(images, outputs, torch.tensor([1]), boxes[1], torch.tensor([0]))[0]
         empty = model.box_pose_logits(images, outputs, torch.zeros(0, dtype=torch.long), torch.zeros(0, 4),
@@ -71,7 +71,7 @@ def test_a_crop_sees_the_object_wherever_it_lies():
     images[1, :, 50:80, 60:84] = patch
     boxes = torch.tensor([[12.0, 10.0, 36.0, 40.0], [60.0, 50.0, 84.0, 80.0]])
     with torch.no_grad():
-        views, _ = model.box_pose_logits(images, model(images), torch.tensor([0, 1]), boxes, torch.tensor([1, 1]))
+        views = model.box_pose_logits(images, model(images), torch.tensor([0, 1]), boxes, torch.tensor([1, 1])).view_logits
     assert torch.allclose(views[0], views[1], atol=1e-4)
 
 
@@ -118,7 +118,7 @@ def test_detector_pool_takes_its_views_from_the_box_head(tmp_path):
     def one_hot_pose(images, outputs, image_idx, boxes, labels):  # a box head sure of one (view, in-plane)
         v = F.one_hot(torch.full((len(boxes),), chosen_view), 25).float() * 50
         r = F.one_hot(torch.full((len(boxes),), chosen_inplane), 5).float() * 50
-        return v, r
+        return BoxPose(v, r)
 
     model.box_pose_logits = one_hot_pose
     K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
@@ -156,3 +156,72 @@ def test_the_head_round_trips_through_a_checkpoint(tmp_path):
         assert torch.allclose(loaded(images, boxes, classes)["box_view_logits"],
                               model(images, boxes, classes)["box_view_logits"])
     assert loaded.box_pose.source == "crop" and loaded.box_pose.crop_size == 64
+
+
+def test_box_deltas_are_in_units_of_the_jitter_and_undone_by_applying_them():
+    boxes = torch.tensor([[10.0, 20.0, 50.0, 30.0]])  # 40 x 10
+    moved = torch.tensor([[14.0, 19.0, 50.0, 32.0]])  # x1 by 0.1 of the width, y1 by -0.1, y2 by 0.2 of the height
+    deltas = box_deltas(boxes, moved)
+    assert torch.allclose(deltas, torch.tensor([[1.0, -1.0, 0.0, 2.0]]))
+    assert torch.allclose(apply_box_deltas(boxes, deltas), moved)
+
+
+def test_a_refining_head_gives_deltas_and_the_loss_weighs_them_with_alpha():
+    model = small_model("crop", refine_box=True).train()
+    assert small_model("crop").box_pose.box is None
+    images = torch.rand(2, 3, S, S)
+    gt = [dict(boxes=torch.tensor([[10.0, 10.0, 60.0, 60.0]]), labels=torch.tensor([1]), views=torch.tensor([3]),
+               inplanes=torch.tensor([2])),
+          dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
+               inplanes=torch.tensor([0]))]
+    targets = assign_targets_batch(model.priors(S), gt)
+    from ssd6d.training.batches import instance_pose_targets
+
+    boxes, classes, box_targets = instance_pose_targets(gt, "cpu", jitter=0.1)
+    truth = torch.cat([g["boxes"] for g in gt])
+    assert not torch.allclose(torch.cat(boxes), truth)  # jittered ...
+    assert torch.allclose(apply_box_deltas(torch.cat(boxes), box_targets[2]), truth, atol=1e-4)  # ... and led back
+    outputs = {k: v.detach() if torch.is_tensor(v) else v for k, v in model(images, boxes, classes).items()}
+    assert outputs["box_deltas"].shape == (2, 4)
+    loss_fn = SSD6DLoss(alpha=1.5)
+    with_fit = loss_fn(outputs, targets, box_targets)
+    without = loss_fn({k: v for k, v in outputs.items() if k != "box_deltas"}, targets, box_targets[:2])
+    fit = F.smooth_l1_loss(outputs["box_deltas"], box_targets[2], reduction="sum") / 2
+    assert math.isclose(float(with_fit["loss_box_fit"]), float(fit), rel_tol=1e-6)
+    assert math.isclose(float(with_fit["total"]), float(without["total"] + 1.5 * fit), rel_tol=1e-5)
+    with pytest.raises(ValueError, match="box deltas"):
+        loss_fn(outputs, targets, box_targets[:2])
+    with pytest.raises(ValueError, match="box pose head"):
+        build_ssd6d("mobilenetv3_small_100", 2, 25, 5, S, box_refine=True)
+
+
+def test_the_detector_takes_the_translation_from_the_refined_box(tmp_path):
+    """A head that shrinks every box by 0.1 of its size per side: the detections' boxes are the shrunk ones, and
+    their depth grows by the inverse of the shrink, as the box -> translation step says."""
+    views, inplanes = view_sphere(1), inplane_angles(-30, 30, 15)
+    models = {3: object_model_from_mesh(3, trimesh.creation.box(extents=(0.1, 0.06, 0.04))),
+              7: object_model_from_mesh(7, trimesh.creation.box(extents=(0.08, 0.05, 0.03)))}
+    model = small_model("roi")
+    K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    config = DecoderConfig(score_threshold=0.0, top_k=4, top_views=1, top_inplanes=1, off_axis=False,
+                           box_fit_iterations=0, cache_dir=str(tmp_path))
+    image = torch.rand(1, 3, 480, 640)
+
+    def detections(deltas):
+        def pose(images, outputs, image_idx, boxes, labels):  # a box head sure of (view 11, in-plane 2)
+            v = F.one_hot(torch.full((len(boxes),), 11), 25).float() * 50
+            r = F.one_hot(torch.full((len(boxes),), 2), 5).float() * 50
+            return BoxPose(v, r, None if deltas is None else deltas.expand(len(boxes), 4))
+
+        model.box_pose_logits = pose
+        return HypothesisDetector(model, [3, 7], models, views, inplanes, config, K_default=K,
+                                  image_size=S).detect(image)[0]
+
+    plain, refined = detections(None), detections(torch.tensor([1.0, 1.0, -1.0, -1.0]))
+    size = (plain.boxes[:, 2:] - plain.boxes[:, :2]).repeat(1, 2)
+    inside = (plain.boxes > 0).all(1) & (plain.boxes[:, 2] < 640) & (plain.boxes[:, 3] < 480)  # not clipped
+    assert inside.any()
+    expected = plain.boxes + torch.tensor([1.0, 1.0, -1.0, -1.0]) * 0.1 * size
+    assert torch.allclose(refined.boxes[inside], expected[inside], atol=1e-3)
+    depth_ratio = refined.pool_t[inside, 0, 2] / plain.pool_t[inside, 0, 2]
+    assert torch.allclose(depth_ratio, torch.full_like(depth_ratio, 1 / 0.8), rtol=1e-3)

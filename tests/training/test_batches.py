@@ -62,8 +62,9 @@ def test_instance_pose_targets_keep_image_order_and_move_boxes_only_when_asked()
           dict(boxes=torch.zeros(0, 4), labels=none, views=none, inplanes=none),
           dict(boxes=torch.tensor([[1.0, 2.0, 3.0, 4.0]]), labels=torch.tensor([3]), views=torch.tensor([7]),
                inplanes=torch.tensor([3]))]
-    boxes, classes, (views, inplanes) = instance_pose_targets(gt, "cpu")
+    boxes, classes, (views, inplanes, deltas) = instance_pose_targets(gt, "cpu")
     assert [len(b) for b in boxes] == [2, 0, 1] and torch.equal(boxes[0], gt[0]["boxes"])
+    assert torch.equal(deltas, torch.zeros(3, 4))  # unmoved boxes need no correction
     assert [c.tolist() for c in classes] == [[1, 0], [], [2]]  # 0-based foreground classes
     assert views.tolist() == [4, 2, 7] and inplanes.tolist() == [1, 0, 3]
     torch.manual_seed(0)
