@@ -26,6 +26,14 @@ def small_model(source: str, per_class: bool = False, refine_box: bool = False) 
                  box_pose_crop=64, box_pose_per_class=per_class, box_refine=refine_box).eval()
 
 
+def two_instances() -> list[dict]:
+    """Ground truth of two images, one instance each (classes 1 and 2)."""
+    return [dict(boxes=torch.tensor([[10.0, 10.0, 60.0, 60.0]]), labels=torch.tensor([1]), views=torch.tensor([3]),
+                 inplanes=torch.tensor([2])),
+            dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
+                 inplanes=torch.tensor([0]))]
+
+
 def test_square_boxes_keep_the_centre_and_take_the_longer_side():
     squares = square_boxes(torch.tensor([[10.0, 20.0, 50.0, 30.0]]), margin=1.5)
     assert torch.allclose(squares, torch.tensor([[0.0, -5.0, 60.0, 55.0]]))  # centre (30, 25), side 1.5 x 40
@@ -89,10 +97,7 @@ def test_the_finest_maps_alone_skip_the_extra_layers():
 def test_loss_adds_the_box_terms_with_the_view_weights():
     model = small_model("crop").train()
     images = torch.rand(2, 3, S, S)
-    gt = [dict(boxes=torch.tensor([[10.0, 10.0, 60.0, 60.0]]), labels=torch.tensor([1]), views=torch.tensor([3]),
-               inplanes=torch.tensor([2])),
-          dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
-               inplanes=torch.tensor([0]))]
+    gt = two_instances()
     targets = assign_targets_batch(model.priors(S), gt)
     outputs = model(images, [g["boxes"] for g in gt], [g["labels"] - 1 for g in gt])
     box_targets = (torch.tensor([3, 7]), torch.tensor([2, 0]))
@@ -170,10 +175,7 @@ def test_a_refining_head_gives_deltas_and_the_loss_weighs_them_with_alpha():
     model = small_model("crop", refine_box=True).train()
     assert small_model("crop").box_pose.box is None
     images = torch.rand(2, 3, S, S)
-    gt = [dict(boxes=torch.tensor([[10.0, 10.0, 60.0, 60.0]]), labels=torch.tensor([1]), views=torch.tensor([3]),
-               inplanes=torch.tensor([2])),
-          dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
-               inplanes=torch.tensor([0]))]
+    gt = two_instances()
     targets = assign_targets_batch(model.priors(S), gt)
     from ssd6d.training.batches import instance_pose_targets
 
