@@ -43,7 +43,7 @@ from ssd6d.data.bop import Frame, load_frames, load_targets, write_detections_js
 from ssd6d.eval.report import write_report
 from ssd6d.eval.tables import write_text_atomic
 from ssd6d.infer import DecoderConfig
-from ssd6d.pipeline import build_detector, detect_frames, starting_refine
+from ssd6d.pipeline import LoadedCheckpoint, build_detector, detect_frames, starting_refine
 from ssd6d.refine import REFINE_MODES, RefineConfig
 
 POOL_SIZES = ((1, 1), (3, 3), (12, 3))  # the top-1 pose, the paper's pool, the default (conf/infer)
@@ -145,6 +145,7 @@ def pool_ablation(
         )
 
     rows, renderer = [], None
+    checkpoint = LoadedCheckpoint.read(checkpoint)  # once, for every pool size
     try:
         for views, inplanes in pools:
             options = {**(infer or {}), "top_views": views, "top_inplanes": inplanes}

@@ -39,10 +39,9 @@ from ssd6d.environment import use_threads
 from ssd6d.infer.overlay import draw_detections
 from ssd6d.inputs import check_writable_folder, checked_depth, checked_image
 from ssd6d.io import IMAGE_EXTENSIONS, read_camera_json, read_depth_metres, write_atomic, write_png
-from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d.pipeline import (
+    LoadedCheckpoint,
     build_detector,
-    checkpoint_inference,
     detect_image,
     intrinsics_for,
     refine_templates,
@@ -142,11 +141,11 @@ def typed_settings(configured: DictConfig, group: str, typed: set[str]) -> dict:
     return given
 
 
-def run_settings(cfg: DictConfig, checkpoint: Path, typed: set[str]) -> tuple[dict, dict, str]:
+def run_settings(cfg: DictConfig, checkpoint: LoadedCheckpoint, typed: set[str]) -> tuple[dict, dict, str]:
     """(decoding, refinement, where they came from) for ``cfg``: with ``checkpoint_settings`` and a checkpoint
     that stores its test settings, those with the ``typed`` keys over them (the API's rule,
     ``starting_decoder``, ``starting_refine``); else the infer and refine groups."""
-    stored = checkpoint_inference(read_checkpoint(checkpoint)) if cfg.checkpoint_settings else {}
+    stored = checkpoint.stored if cfg.checkpoint_settings else {}
     if stored:
         infer, refine = (typed_settings(cfg[group], group, typed) for group in ("infer", "refine"))
         mine = sorted(key for key in typed if key.split(".")[0] in ("infer", "refine"))
@@ -170,7 +169,7 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     threads = use_threads(cfg.threads)
     paths = image_paths(Path(to_absolute_path(cfg.input)))
     ids = image_ids(paths)
-    checkpoint = resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path("."))
+    checkpoint = LoadedCheckpoint.read(cfg.checkpoint, cfg.device, base_dir=to_absolute_path("."))
     infer, refine, source = run_settings(cfg, checkpoint, typed)
     refine = RefineConfig.of(refine)
     if refine.mode == "rgbd" and not cfg.depth:

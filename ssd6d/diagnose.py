@@ -22,8 +22,7 @@ from ssd6d.detect import run_settings, typed_keys
 from ssd6d.eval.report import dataset_targets, evaluation_models
 from ssd6d.eval.stages import approx_ar, write_stage_report
 from ssd6d.io import atomic_path
-from ssd6d.model.checkpoint import resolve_checkpoint
-from ssd6d.pipeline import StageGatherer, build_detector, detect_frames
+from ssd6d.pipeline import LoadedCheckpoint, StageGatherer, build_detector, detect_frames
 from ssd6d.refine import RefineConfig
 
 
@@ -33,7 +32,7 @@ def diagnose(cfg: DictConfig, typed: set[str] = frozenset()) -> dict:
     root = Path(to_absolute_path(cfg.dataset_root))
     if not root.is_dir():
         raise FileNotFoundError(f"dataset_root {root} does not exist")
-    checkpoint = resolve_checkpoint(cfg.checkpoint, base_dir=to_absolute_path("."))
+    checkpoint = LoadedCheckpoint.read(cfg.checkpoint, cfg.device, base_dir=to_absolute_path("."))
     infer, refine, source = run_settings(cfg, checkpoint, typed)
     refine = RefineConfig.of(refine)
     models_root = root if (root / "models").is_dir() else None  # else the checkpoint's own meshes
@@ -50,7 +49,7 @@ def diagnose(cfg: DictConfig, typed: set[str] = frozenset()) -> dict:
     images = {(t["scene_id"], t["im_id"]) for t in targets}
     detect_frames(detector, models, [f for f in frames if (f.scene_id, f.im_id) in images], refine, stages=stages)
     records, out_dir = stages.records, Path(to_absolute_path(cfg.out_dir))
-    markdown = write_stage_report(records, out_dir, meta.get("names"), f"{Path(checkpoint).name}, refine={refine.mode}")
+    markdown = write_stage_report(records, out_dir, meta.get("names"), f"{checkpoint.path.name}, refine={refine.mode}")
     with atomic_path(out_dir / "pools.pt") as tmp:
         torch.save(stages.pools, tmp)
     print(markdown)

@@ -18,7 +18,7 @@ import time
 import warnings
 from collections import defaultdict
 from collections.abc import Mapping
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,25 +43,51 @@ from ssd6d.training.distributed import resolve_device
 ANISOTROPY_TOLERANCE = 0.01
 
 
+@dataclass(frozen=True)
+class LoadedCheckpoint:
+    """A checkpoint file read once (``read_checkpoint``): every door (``detect``, ``diagnose``, the API, the
+    ablation, the test stage) takes this one value, and its parts (network, object models, stored settings,
+    meta) are derived from it here."""
+
+    path: Path
+    payload: dict
+
+    @classmethod
+    def read(cls, checkpoint, device: str = "cpu", base_dir=None) -> LoadedCheckpoint:
+        """``checkpoint``: a path (relative to ``base_dir``) or a shipped name (``resolve_checkpoint``), read
+        onto ``device``; an already loaded one is returned as it is."""
+        if isinstance(checkpoint, LoadedCheckpoint):
+            return checkpoint
+        device = resolve_device(device)  # before reading: a missing GPU is named as such, not as a bad file
+        path = resolve_checkpoint(checkpoint, base_dir=base_dir)
+        return cls(path, read_checkpoint(path, map_location=device))
+
+    @property
+    def stored(self) -> dict:
+        """The decoding and refinement its test stage used (``checkpoint_inference``; ``{}`` when none)."""
+        return checkpoint_inference(self.payload)
+
+    @property
+    def meta(self) -> dict:
+        """The training meta plus ``names`` ``{obj_id: name}`` and ``inference`` (``stored``)."""
+        return dict(self.payload["meta"], names=checkpoint_object_names(self.payload), inference=self.stored)
+
+
 def build_detector(checkpoint, infer: DecoderConfig | Mapping | None = None, dataset_root=None,
                    models_subdir: str = "models", device: str = "cpu"):
-    """The ``HypothesisDetector`` of a checkpoint (a path or a shipped name,
+    """The ``HypothesisDetector`` of a checkpoint (a ``LoadedCheckpoint``, a path or a shipped name,
     ``ssd6d.model.checkpoint.resolve_checkpoint``).
     ``infer``: the decoding settings, as ``starting_decoder`` reads them (a ``DecoderConfig``, whole, or a
     partial mapping over the ones the checkpoint's test stage used; None: those, else the defaults). The
     object models come from ``dataset_root/models_subdir`` when given, else from the checkpoint itself, else
     (a checkpoint without objects) from its training dataset (``models_for_checkpoint``). Returns
-    (detector, meta, models); meta gains ``names`` ``{obj_id: name}`` and ``inference`` (the stored
-    settings, ``{}`` when none)."""
-    device = resolve_device(device)  # before reading: a missing GPU is named as such, not as a bad file
-    path = resolve_checkpoint(checkpoint)
-    payload = read_checkpoint(path, map_location=device)
-    model = model_from_checkpoint(payload, device, str(path))
-    models = models_for_checkpoint(payload, dataset_root, models_subdir, str(path))
-    stored = checkpoint_inference(payload)
-    meta = dict(payload["meta"], names=checkpoint_object_names(payload), inference=stored)
+    (detector, meta, models) with ``LoadedCheckpoint.meta``."""
+    loaded = LoadedCheckpoint.read(checkpoint, device)
+    model = model_from_checkpoint(loaded.payload, resolve_device(device), str(loaded.path))
+    models = models_for_checkpoint(loaded.payload, dataset_root, models_subdir, str(loaded.path))
+    meta = loaded.meta
     views = ViewConfig.from_meta(meta)
-    decoder = starting_decoder(stored, infer)
+    decoder = starting_decoder(meta["inference"], infer)
     detector = HypothesisDetector(model, meta["obj_ids"], models, views.views(), views.inplanes(), decoder,
                         image_size=meta["image_size"], tiles=meta.get("tiles", 1))
     return detector, meta, models

@@ -332,3 +332,13 @@ def test_the_command_line_names_an_output_folder_it_cannot_make_without_a_traceb
     assert result.returncode == 1
     assert "a_file/run: cannot create the output folder (Not a directory)" in result.stderr
     assert "Traceback" not in result.stderr and "handler" not in result.stderr
+
+
+def test_detect_reads_the_checkpoint_file_once(setup, tmp_path, monkeypatch):
+    """One read gives the network, the objects and the stored settings (issue 28: it used to read it twice)."""
+    import ssd6d.pipeline
+
+    reads, read = [], ssd6d.pipeline.read_checkpoint
+    monkeypatch.setattr(ssd6d.pipeline, "read_checkpoint", lambda *a, **k: reads.append(a[0]) or read(*a, **k))
+    run(setup, tmp_path, "infer.score_threshold=1.0", "render_outlines=false")
+    assert reads == [setup[1]]
