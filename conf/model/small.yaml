@@ -1,14 +1,7 @@
 # A small timm backbone (MobileNetV3-Small, ~1 M parameters) with six maps: trains on a CPU.
-_target_: ssd6d.model.ssd6d.build_ssd6d
+defaults:
+  - default
+  - _self_
+
 backbone: mobilenetv3_small_100    # or resnet18
 image_size: 160
-pretrained: false        # true = timm's ImageNet weights (download), or a path to a timm state dict
-freeze_backbone: false   # true = train only the extra layers and heads
-trainable_stages: 0      # with freeze_backbone: the last k timm stages still train
-aspect_ratios: null      # null = SSD300's per-map ratios
-scales: null             # null = linear 0.1..0.9
-head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each map's predictor
-box_pose: null           # null = views from the SSD heads (the paper); crop | roi: a head that sees each box (ssd6d.model.box_pose)
-box_pose_crop: 96        # box_pose=crop: the crops' side in pixels
-box_pose_per_class: false  # box_pose: views and in-plane angles per class, chosen by the box's class (else shared)
-box_refine: false        # box_pose: the head also corrects each box, and the translation comes from the corrected one

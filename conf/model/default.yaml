@@ -1,0 +1,15 @@
+# What every network config shares (model/small, lite0, inception_v4 start from it; give `backbone` and
+# `image_size`). Keys are build_ssd6d's (ssd6d.model.ssd6d).
+_target_: ssd6d.model.ssd6d.build_ssd6d
+backbone: ???
+image_size: ???
+pretrained: false        # true = timm's ImageNet weights (download), or a path to a timm state dict
+freeze_backbone: false   # true = fix the timm layers (weights and BatchNorm statistics) ...
+trainable_stages: 0      # ... except the last k of its stages
+aspect_ratios: null      # null = SSD300's per-map ratios
+scales: null             # null = linear 0.1..0.9
+head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each map's predictor
+box_pose: null           # null = views from the SSD heads (the paper); crop | roi: a head that sees each box (ssd6d.model.box_pose)
+box_pose_crop: 96        # box_pose=crop: the crops' side in pixels
+box_pose_per_class: false  # box_pose: views and in-plane angles per class, chosen by the box's class (else shared)
+box_refine: false        # box_pose: the head also corrects each box, and the translation comes from the corrected one
