@@ -21,7 +21,8 @@ intrinsics: null         # null = the checkpoint's training K scaled to each ima
 dataset_root: null       # BOP dataset with the object meshes; null = the meshes stored in the checkpoint
                          # (older checkpoints without them: the checkpoint's dataset_root)
 models_subdir: models
-scene_id: 0              # written to the results CSV; im_id is the image's numeric name, else its index
+scene_id: null           # written to the results CSV; null = a BOP scene folder's (<split>/000002/rgb -> 2), else 0;
+                         # im_id is the image's numeric name, else its index
 device: cpu              # cpu, cuda, cuda:1, or auto (the GPU when there is one)
 on_error: skip           # skip: report a failing image and go on (a count at the end); stop: end the run.
                          # Either way results.csv holds the images done

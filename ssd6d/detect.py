@@ -66,6 +66,15 @@ def image_paths(path: Path) -> list[Path]:
     return images
 
 
+def scene_id_of(scene_id: int | None, input_path: Path) -> int:
+    """The results' ``scene_id``: the one given, else that of a BOP scene's image folder
+    (``<split>/000002/rgb`` -> 2, so ``evaluate`` finds its images), else 0."""
+    if scene_id is not None:
+        return int(scene_id)
+    folder = input_path if input_path.is_dir() else input_path.parent
+    return int(folder.parent.name) if folder.name in ("rgb", "gray") and folder.parent.name.isdigit() else 0
+
+
 def image_ids(paths: list[Path]) -> list[int]:
     """One distinct ``im_id`` per image of ``paths`` (sorted): a numeric name's number; any other name its
     index in ``paths``, moved up past the numbers already held, so that two images never share one. Two
@@ -167,7 +176,8 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
     out_dir = check_writable_folder(to_absolute_path(cfg.out_dir))  # before any work: none of it is lost
     threads = use_threads(cfg.threads)
-    paths = image_paths(Path(to_absolute_path(cfg.input)))
+    input_path = Path(to_absolute_path(cfg.input))
+    paths, scene_id = image_paths(input_path), scene_id_of(cfg.scene_id, input_path)
     ids = image_ids(paths)
     checkpoint = LoadedCheckpoint.read(cfg.checkpoint, cfg.device, base_dir=to_absolute_path("."))
     infer, refine, source = run_settings(cfg, checkpoint, typed)
@@ -193,8 +203,9 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     try:
         for path, im_id in zip(paths, ids):
             try:
-                image_estimates, image_boxes, renderer = detect_one(cfg, detector, meta, models, path, im_id,
-                                                                    intrinsics, (refine, templates), renderer, out_dir)
+                image_estimates, image_boxes, renderer = detect_one(cfg, detector, meta, models, path,
+                                                                    (scene_id, im_id), intrinsics, (refine, templates),
+                                                                    renderer, out_dir)
                 estimates += image_estimates
                 boxes += image_boxes
             except Exception as err:  # one bad image must not cost the others their results
@@ -215,9 +226,10 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     return csv_path
 
 
-def detect_one(cfg, detector, meta, models, path: Path, im_id: int, intrinsics, refinement, renderer,
+def detect_one(cfg, detector, meta, models, path: Path, ids: tuple[int, int], intrinsics, refinement, renderer,
                out_dir: Path):
-    """Detect in one image (``refinement``: the RefineConfig and its templates) and write its overlay. Returns
+    """Detect in one image (``ids``: its scene_id, im_id; ``refinement``: the RefineConfig and its templates) and
+    write its overlay. Returns
     its pose estimates, their 2D detections (network boxes) and the (maybe new) renderer of the overlays."""
     rgb = checked_image(path)
     height, width = rgb.shape[:2]
@@ -233,8 +245,7 @@ def detect_one(cfg, detector, meta, models, path: Path, im_id: int, intrinsics, 
         if cfg.render_outlines:
             renderer = renderer_for(renderer, models, width, height)
         write_png(out_dir / "overlays" / f"{path.stem}.png", draw_detections(rgb, detections, K, models, renderer))
-    return (detections.to_pose_estimates(cfg.scene_id, im_id, seconds),
-            detections.to_detections_2d(cfg.scene_id, im_id, seconds), renderer)
+    return (detections.to_pose_estimates(*ids, seconds), detections.to_detections_2d(*ids, seconds), renderer)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="detect")

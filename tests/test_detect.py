@@ -342,3 +342,19 @@ def test_detect_reads_the_checkpoint_file_once(setup, tmp_path, monkeypatch):
     monkeypatch.setattr(ssd6d.pipeline, "read_checkpoint", lambda *a, **k: reads.append(a[0]) or read(*a, **k))
     run(setup, tmp_path, "infer.score_threshold=1.0", "render_outlines=false")
     assert reads == [setup[1]]
+
+
+def test_a_bop_scene_folder_gives_its_scene_id_and_a_given_one_wins(setup, tmp_path):
+    """``<split>/000002/rgb`` is scene 2 (so evaluate finds the images); any other folder scene 0."""
+    import shutil
+
+    root, checkpoint, images = setup
+    scene = tmp_path / "test" / "000002" / "rgb"
+    shutil.copytree(images, scene)
+    for overrides, expected in (([], 2), (["scene_id=5"], 5)):
+        out = tmp_path / f"out{expected}"
+        csv = run((root, checkpoint, scene), out, "infer.score_threshold=0.0", "infer.top_k=1",
+                  "render_outlines=false", *overrides)
+        assert {e.scene_id for e in read_results_csv(csv)} == {expected}
+    plain = run(setup, tmp_path / "plain", "infer.score_threshold=0.0", "infer.top_k=1", "render_outlines=false")
+    assert {e.scene_id for e in read_results_csv(plain)} == {0}
