@@ -134,20 +134,18 @@ def typed_settings(configured: DictConfig, group: str, typed: set[str]) -> dict:
     """The ``group`` settings ("infer" or "refine") the command line typed, as a partial mapping of their
     configured values (``infer.top_k=5`` -> ``{"top_k": 5}``); selecting the refine group (``refine=rgb``) types
     its mode, and the cache folder (``paths.cache_dir``, which both groups' cache_dir name) types theirs."""
-    given = {}
+    given = OmegaConf.create()
     for key in sorted(typed):
         if key == group == "refine":
             key = "refine.mode"
         if key == "paths.cache_dir":
             key = f"{group}.cache_dir"
         if key.startswith(f"{group}."):
-            *parents, name = key.removeprefix(f"{group}.").split(".")
-            node = given
-            for parent in parents:
-                node = node.setdefault(parent, {})
-            value = OmegaConf.select(configured, key.removeprefix(f"{group}."))
-            node[name] = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
-    return given
+            key = key.removeprefix(f"{group}.")
+            value = OmegaConf.select(configured, key)  # resolved here: given has none of the config's roots
+            OmegaConf.update(given, key, OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value)
+                             else value, merge=False)
+    return OmegaConf.to_container(given)
 
 
 def run_settings(cfg: DictConfig, checkpoint: LoadedCheckpoint, typed: set[str]) -> tuple[dict, dict, str]:

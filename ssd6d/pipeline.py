@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from ssd6d.data.bop import load_frames, load_models, write_detections_json, write_results_csv
@@ -122,11 +123,7 @@ def starting_refine(stored: Mapping, refine: RefineConfig | Mapping | str | None
 
 def merged(base: Mapping, given: Mapping) -> dict:
     """``base`` with every key of ``given`` over it; mappings under the same key are merged the same way."""
-    out = dict(base)
-    for key, value in given.items():
-        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
-        out[key] = merged(out[key], value) if both else value
-    return out
+    return OmegaConf.to_container(OmegaConf.merge(base, given))
 
 
 def refine_templates(models: dict, refine: RefineConfig) -> Templates | None:
