@@ -14,6 +14,13 @@ functions (``ssd6d.inputs``).
 Images are numbered as BOP's ``im_id``: a numeric name is its number (``000003.png`` -> 3); the others, in
 sorted order, their place in the folder, moved past any number a name already holds. ``image_ids.csv``
 beside ``results.csv`` maps each number to its file.
+
+A video (``input=clip.mp4``, ``ssd6d.video.VIDEO_EXTENSIONS``) or a camera (``input=0``, an integer: OpenCV's
+camera index) is detected frame by frame through the same per-image step: frame i is im_id i, and the
+overlays become one video, ``<stem>_poses.mp4`` (``camera0_poses.mp4``), at the source's frame rate. Its K is
+found as for images: ``intrinsics=`` a camera.json of the frames' size, else the checkpoint's K scaled to
+it (the right K only when the video was filmed with the training camera, or that camera's image resized). A
+camera runs until Ctrl-C, which keeps the results and the video of the frames done.
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ from __future__ import annotations
 import csv
 import io
 import time
-from dataclasses import asdict
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 
@@ -32,6 +40,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
 
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import write_detections_json, write_results_csv
@@ -50,6 +59,14 @@ from ssd6d.pipeline import (
     starting_refine,
 )
 from ssd6d.refine import RefineConfig
+from ssd6d.video import (
+    VIDEO_EXTENSIONS,
+    CameraNotFoundError,
+    VideoSource,
+    VideoWriter,
+    is_video_file,
+    open_video,
+)
 
 ON_ERROR = ("skip", "stop")
 
@@ -59,7 +76,8 @@ def image_paths(path: Path) -> list[Path]:
     if path.is_file():
         return [path]
     if not path.is_dir():
-        raise FileNotFoundError(f"input {path} is neither an image file nor a folder")
+        raise FileNotFoundError(f"input {path} is neither an image file nor a folder (nor a "
+                                f"{'/'.join(VIDEO_EXTENSIONS)} video, nor a camera index such as input=0)")
     images = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
     if not images:
         raise ValueError(f"folder {path} holds no {'/'.join(IMAGE_EXTENSIONS)} images")
@@ -163,20 +181,51 @@ def run_settings(cfg: DictConfig, checkpoint: LoadedCheckpoint, typed: set[str])
     return asdict(starting_decoder(stored, infer)), asdict(starting_refine(stored, refine)), source
 
 
+@dataclass(frozen=True)
+class InputFrame:
+    """One picture to detect in: ``name`` shown in messages, ``stem`` naming its overlay PNG and depth file,
+    ``im_id`` its number in results.csv, ``read()`` its (H, W, 3) uint8 RGB, checked (it raises for a bad one)."""
+
+    name: str
+    stem: str
+    im_id: int
+    read: Callable[[], np.ndarray]
+
+
+def image_frames(paths: list[Path]) -> list[InputFrame]:
+    """The frames of image files, numbered by ``image_ids``; each file is read when its turn comes."""
+    return [InputFrame(p.name, p.stem, im_id, partial(checked_image, p)) for p, im_id in zip(paths, image_ids(paths))]
+
+
+def video_frames(video: VideoSource) -> Iterable[InputFrame]:
+    """The frames of a video or camera as they are decoded: frame i is im_id i."""
+    for index, rgb in enumerate(video.frames()):
+        yield InputFrame(f"frame {index}", f"{index:06d}", index,
+                         partial(checked_image, rgb, f"{video.name} frame {index}"))
+
+
+def is_camera_index(given) -> bool:
+    """``input=0`` (Hydra reads an integer): a camera, not a file."""
+    return isinstance(given, int) and not isinstance(given, bool)
+
+
 def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     """Run the detector of ``cfg`` (conf/detect.yaml) over its input; returns the results CSV path.
     ``typed``: the config keys the command line set (``typed_keys``), which win over a checkpoint's stored
     settings.
 
     A failing image is reported and skipped (``on_error=skip``) or ends the run (``stop``); either way
-    ``results.csv`` holds the estimates of every image done."""
+    ``results.csv`` (and a video's overlaid video) holds the estimates of every image done."""
     if cfg.on_error not in ON_ERROR:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {cfg.on_error!r}")
     out_dir = check_writable_folder(to_absolute_path(cfg.out_dir))  # before any work: none of it is lost
     threads = use_threads(cfg.threads)
-    input_path = Path(to_absolute_path(cfg.input))
-    paths, scene_id = image_paths(input_path), scene_id_of(cfg.scene_id, input_path)
-    ids = image_ids(paths)
+    camera = is_camera_index(cfg.input)
+    input_path = None if camera else Path(to_absolute_path(cfg.input))
+    # Opened before the checkpoint is read: a missing camera or an unreadable video costs no wait.
+    video = open_video(cfg.input if camera else input_path) if camera or is_video_file(input_path) else None
+    paths = [] if video else image_paths(input_path)
+    scene_id = (cfg.scene_id or 0) if camera else scene_id_of(cfg.scene_id, input_path)
     checkpoint = LoadedCheckpoint.read(cfg.checkpoint, cfg.device, base_dir=to_absolute_path("."))
     infer, refine, source = run_settings(cfg, checkpoint, typed)
     refine = RefineConfig.of(refine)
@@ -196,59 +245,97 @@ def detect(cfg: DictConfig, typed: set[str] = frozenset()) -> Path:
     intrinsics = partial(intrinsics_for, K=K, size=tuple(size), source=source, scale=not cfg.intrinsics)
     templates = refine_templates(models, refine)
 
-    write_image_ids(out_dir / "image_ids.csv", paths, ids)
-    renderer, estimates, boxes, failed = None, [], [], []
+    if video:
+        frames = video_frames(video)
+    else:
+        frames = image_frames(paths)
+        write_image_ids(out_dir / "image_ids.csv", paths, [f.im_id for f in frames])
+    video_out = VideoWriter(out_dir / f"{video.stem}_poses.mp4", video.fps) if video and cfg.overlays else None
+
+    def keep_overlay(frame: InputFrame, picture: np.ndarray) -> None:
+        if video_out is not None:
+            video_out.write(picture)
+        else:
+            write_png(out_dir / "overlays" / f"{frame.stem}.png", picture)
+
+    progress = tqdm(frames, total=video.frame_count, desc=video.name, unit="frame") if video else None
+    renderer, estimates, boxes, failed, done = None, [], [], [], 0
+    started = time.perf_counter()
     try:
-        for path, im_id in zip(paths, ids):
+        for frame in progress if video else frames:
             try:
-                image_estimates, image_boxes, renderer = detect_one(cfg, detector, meta, models, path,
-                                                                    (scene_id, im_id), intrinsics, (refine, templates),
-                                                                    renderer, out_dir)
-                estimates += image_estimates
-                boxes += image_boxes
+                image_estimates, image_boxes, renderer, line = detect_one(
+                    cfg, detector, meta, models, frame, scene_id, intrinsics, (refine, templates), renderer,
+                    keep_overlay)
             except Exception as err:  # one bad image must not cost the others their results
                 if cfg.on_error == "stop":
                     raise
-                failed.append((path.name, err))
-                print(f"{path.name}: skipped ({type(err).__name__}: {err})")
+                failed.append((frame.name, err))
+                tqdm.write(f"{frame.name}: skipped ({type(err).__name__}: {err})")
+                continue
+            estimates += image_estimates
+            boxes += image_boxes
+            done += 1
+            if video:
+                progress.set_postfix_str(f"{len(image_estimates)} detections", refresh=False)
+            else:
+                print(line)
+    except KeyboardInterrupt:  # how a camera stream ends
+        if not (video and video.live):
+            raise
+        tqdm.write(f"{video.name}: stopped (Ctrl-C)")
     finally:  # also when a run stops: the images done keep their results
+        seconds = time.perf_counter() - started
+        if progress is not None:
+            progress.close()
         csv_path = out_dir / "results.csv"
         write_results_csv(csv_path, estimates)
         write_detections_json(out_dir / "detections.json", boxes)  # the network's 2D boxes, one per estimate
-        print(f"{len(estimates)} pose estimates of {len(paths) - len(failed)} image(s): {csv_path}")
+        print(f"{len(estimates)} pose estimates of {done} image(s): {csv_path}")
+        if video_out is not None and (written := video_out.close()):
+            print(f"overlaid video of {video_out.count} frame(s): {written}")
+        if video:
+            print(f"{done} frame(s) in {seconds:.1f} s: {done / max(seconds, 1e-9):.2f} frames/s")
+    if video and not (done or failed):
+        raise ValueError(f"input {video.name}: OpenCV decoded no frame of it")
     if failed:
-        print(f"{len(failed)} of {len(paths)} image(s) skipped (on_error=skip): {', '.join(n for n, _ in failed)}")
-        if len(failed) == len(paths):
+        print(f"{len(failed)} of {done + len(failed)} image(s) skipped (on_error=skip): "
+              f"{', '.join(n for n, _ in failed)}")
+        if not done:
             name, err = failed[0]
             raise RuntimeError(f"every image of {cfg.input} failed; the first, {name}: {err}") from err
     return csv_path
 
 
-def detect_one(cfg, detector, meta, models, path: Path, ids: tuple[int, int], intrinsics, refinement, renderer,
-               out_dir: Path):
-    """Detect in one image (``ids``: its scene_id, im_id; ``refinement``: the RefineConfig and its templates) and
-    write its overlay. Returns
-    its pose estimates, their 2D detections (network boxes) and the (maybe new) renderer of the overlays."""
-    rgb = checked_image(path)
+def detect_one(cfg, detector, meta, models, frame: InputFrame, scene_id: int, intrinsics, refinement, renderer,
+               keep_overlay):
+    """Detect in one frame (``refinement``: the RefineConfig and its templates) and hand its overlay to
+    ``keep_overlay(frame, picture)``. Returns its pose estimates, their 2D detections (network boxes), the
+    (maybe new) renderer of the overlays and a line that sums it up."""
+    rgb = frame.read()
     height, width = rgb.shape[:2]
     K = intrinsics((width, height))
     depth = None
     if cfg.depth:
-        depth = read_depth(Path(to_absolute_path(cfg.depth)) / f"{path.stem}.png", cfg.depth_scale, (width, height))
+        depth = read_depth(Path(to_absolute_path(cfg.depth)) / f"{frame.stem}.png", cfg.depth_scale, (width, height))
     start = time.perf_counter()
     detections = detect_image(detector, rgb, K, *refinement, depth)
     seconds = time.perf_counter() - start
-    print(f"{path.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms{detection_summary(detections, meta)}")
+    line = f"{frame.name}: {len(detections)} detections in {seconds * 1e3:.0f} ms{detection_summary(detections, meta)}"
     if cfg.overlays:
         if cfg.render_outlines:
             renderer = renderer_for(renderer, models, width, height)
-        write_png(out_dir / "overlays" / f"{path.stem}.png", draw_detections(rgb, detections, K, models, renderer))
-    return (detections.to_pose_estimates(*ids, seconds), detections.to_detections_2d(*ids, seconds), renderer)
+        keep_overlay(frame, draw_detections(rgb, detections, K, models, renderer))
+    ids = (scene_id, frame.im_id)
+    return detections.to_pose_estimates(*ids, seconds), detections.to_detections_2d(*ids, seconds), renderer, line
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="detect")
 def main(cfg: DictConfig) -> str:
-    return str(detect(cfg, typed_keys(HydraConfig.get().overrides.task)))
+    try:
+        return str(detect(cfg, typed_keys(HydraConfig.get().overrides.task)))
+    except CameraNotFoundError as err:  # a usage error: the message alone, no traceback
+        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":
