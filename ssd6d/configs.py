@@ -11,14 +11,19 @@ inside the wheel as ``ssd6d/conf/`` (pyproject.toml maps the package ``ssd6d.con
 ``${ssd6d_required:"what is expected"}`` (registered on import): a setting with no default that the command
 line must give, as ``???`` but failing with a message that says what to give, e.g. ``conf/exp/tejani.yaml``'s
 ``data.root``: "data.root is not set: BOP's IC-MI dataset folder ...".
+
+``${ssd6d_camera:${camera}}`` (registered on import): the top-level ``camera=`` of ``conf/dataset/custom.yaml``
+as ``data.camera`` takes it (``camera_setting``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
-from omegaconf import OmegaConf
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -43,3 +48,20 @@ def required(what: str, *, _node_) -> NoReturn:
 
 
 OmegaConf.register_new_resolver("ssd6d_required", required, replace=True)
+
+
+def camera_setting(camera: Any) -> str | dict | None:
+    """The ``ssd6d_camera`` resolver: a ``camera=`` setting as ``data.camera`` (``ssd6d.data.camera.dataset_camera``)
+    takes it. A path (a camera.json or a photo) is made absolute from the folder the command runs in, where
+    people type it from (``data.camera``'s own paths are the dataset root's, as BOP's); fields
+    (``camera.fx=...``) pass as they are, those left null dropped, so a missing one is named; null, or every
+    field null, is null: the dataset's own camera.json."""
+    if camera is None:
+        return None
+    if isinstance(camera, (DictConfig, Mapping)):
+        fields = {key: value for key, value in dict(camera).items() if value is not None}
+        return fields or None
+    return str(Path(to_absolute_path(str(camera))))
+
+
+OmegaConf.register_new_resolver("ssd6d_camera", camera_setting, replace=True)

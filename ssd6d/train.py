@@ -32,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import ssd6d.assets  # noqa: F401  (registers ${ssd6d_demo_root:})
 from ssd6d.configs import CONF_DIR
+from ssd6d.data.bop import read_object_names
 from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
 from ssd6d.model.objects import object_entries
@@ -39,6 +40,7 @@ from ssd6d.pipeline import test_checkpoint
 from ssd6d.refine import RefineConfig
 from ssd6d.training.batches import CollateWithTargets, validation_loader
 from ssd6d.training.checkpoints import resume_checkpoint_path
+from ssd6d.training.data_source import batch_source
 from ssd6d.training.distributed import (
     barrier,
     launched_rank,
@@ -47,7 +49,6 @@ from ssd6d.training.distributed import (
     wrap_model,
 )
 from ssd6d.training.loop import Trainer, TrainSettings
-from ssd6d.training.data_source import batch_source
 
 # Ranks > 0 of a torchrun launch write nothing: no Hydra output folder of their own (their clock could
 # name a different run directory than rank 0's).
@@ -95,10 +96,14 @@ def inference_settings(cfg: DictConfig) -> dict:
 
 
 def object_names(cfg: DictConfig) -> dict[int, str] | None:
-    """The objects' names the dataset group gives (``dataset.names``, conf/dataset/), which the checkpoint
-    stores; None without one (``ssd6d.model.objects.object_name`` names them)."""
+    """The objects' names the checkpoint stores: the dataset group's (``dataset.names``, conf/dataset/), else
+    the dataset folder's ``models/names.json`` (``python -m ssd6d.objects add`` writes it); None without either
+    (``ssd6d.model.objects.object_name`` names them)."""
     names = OmegaConf.select(cfg, "dataset.names")
-    return None if names is None else {int(k): str(v) for k, v in names.items()}
+    if names is not None:
+        return {int(k): str(v) for k, v in names.items()}
+    root = OmegaConf.select(cfg, "data.root", throw_on_missing=False)
+    return (read_object_names(root) or None) if root is not None else None
 
 
 def train(cfg: DictConfig, run_dir: Path) -> float:
@@ -146,7 +151,9 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
         score = trainer.fit()
     finally:
         teardown_distributed()
-    if cfg.test is not None and context.is_main:
+    if cfg.test is not None and cfg.test.split is None and context.is_main:
+        print("no test split (dataset.test_split is null): the test stage is skipped")
+    elif cfg.test is not None and context.is_main:
         report = test_checkpoint(run_dir / "checkpoints" / "best.pt", cfg.test.root, run_dir / "test",
                                  inference["decoder"], cfg.test.split, inference["refine"])
         print(report["markdown"])

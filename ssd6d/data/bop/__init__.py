@@ -1,7 +1,7 @@
 """Reading and writing datasets in the BOP format, one module per kind of file:
 
 - ``format``: what every BOP file shares (``BopFormatError``, millimetres, JSON fields, boxes)
-- ``models``: object meshes and ``models_info.json`` (``ObjectModel``)
+- ``models``: object meshes, ``models_info.json`` (``ObjectModel``) and the objects' names (``names.json``)
 - ``scenes``: frames and their ground truth (``Frame``, ``GtInstance``), the evaluation targets
 - ``writer``: writing scenes (``SceneWriter``)
 - ``results``: pose estimates in BOP's results CSV (``PoseEstimate``)
@@ -33,6 +33,7 @@ from ssd6d.data.bop.models import (
     load_models,
     load_models_info,
     object_model_from_mesh,
+    read_object_names,
     write_models,
 )
 from ssd6d.data.bop.results import ROTATION_TOLERANCE, PoseEstimate, read_results_csv, write_results_csv
@@ -42,6 +43,6 @@ from ssd6d.data.bop.writer import SceneWriter, write_scene
 __all__ = [
     "MM_PER_M", "ROTATION_TOLERANCE", "BopFormatError", "Detection2D", "Frame", "GtInstance", "ObjectModel",
     "PoseEstimate", "SceneWriter", "load_frames", "load_models", "load_models_info", "load_scene", "load_targets",
-    "object_model_from_mesh", "read_detections_json", "read_results_csv", "write_detections_json",
+    "object_model_from_mesh", "read_detections_json", "read_object_names", "read_results_csv", "write_detections_json",
     "write_models", "write_results_csv", "write_scene",
 ]

@@ -1,4 +1,9 @@
-"""BOP object models: ``models/obj_%06d.ply`` meshes and ``models_info.json``, read and written in metres."""
+"""BOP object models: ``models/obj_%06d.ply`` meshes and ``models_info.json``, read and written in metres.
+
+Beside them, ``models/names.json`` (``{"1": "mug"}``) may name the objects: not part of BOP (whose tools ignore
+it); ``python -m ssd6d.objects add`` writes it from the mesh files' names, and training names a checkpoint's
+objects by it when the dataset config gives no names.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ from ssd6d.io import write_atomic
 # A BOP object is between a millimetre and 100 m across; a diameter outside means wrong units.
 _PLAUSIBLE_DIAMETER_MM = (1.0, 1e5)
 _EXTENT_TOLERANCE = 0.1  # relative mismatch allowed between a mesh's extent and models_info's size
+NAMES_FILE = "names.json"
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,28 +143,58 @@ def _load_model(ply: Path, obj_id: int, info: dict) -> ObjectModel:
     return ObjectModel(obj_id=obj_id, mesh=mesh, **info)
 
 
-def write_models(root: str | Path, models: dict[int, ObjectModel], subdir: str = "models") -> None:
-    """Write ``root/subdir/obj_%06d.ply`` (binary PLY with vertex colours, mm) and ``models_info.json``."""
+def write_models(root: str | Path, models: dict[int, ObjectModel], subdir: str = "models",
+                 names: dict[int, str] | None = None, append: bool = False) -> None:
+    """Write ``root/subdir/obj_%06d.ply`` (binary PLY with vertex colours, mm) and ``models_info.json``, and
+    ``names.json`` when ``names`` are given. ``append``: keep the objects already there (their entries and
+    names); an id already there is a BopFormatError."""
     models_dir = Path(root) / subdir
-    infos = {}
+    infos, all_names = {}, {}
+    if append and (models_dir / "models_info.json").is_file():
+        infos = {str(i): info for i, info in int_keys(read_json(models_dir / "models_info.json"),
+                                                      models_dir / "models_info.json").items()}
+        all_names = {str(i): name for i, name in read_object_names(root, subdir).items()}
+        taken = sorted(set(models) & {int(i) for i in infos})
+        if taken:
+            raise BopFormatError(f"{models_dir / 'models_info.json'}: objects {taken} are there already")
     for obj_id, model in sorted(models.items()):
         mesh_mm = model.mesh.copy()
         mesh_mm.apply_scale(MM_PER_M)
         write_atomic(_model_path(models_dir, obj_id), mesh_mm.export(file_type="ply"))
-        info: dict[str, Any] = {"diameter": model.diameter * MM_PER_M}
-        info.update({f"min_{a}": float(v) * MM_PER_M for a, v in zip("xyz", model.bbox_min)})
-        info.update({f"size_{a}": float(v) * MM_PER_M for a, v in zip("xyz", model.bbox_size)})
-        if len(model.symmetries_discrete):
-            mm = model.symmetries_discrete.copy()
-            mm[:, :3, 3] *= MM_PER_M
-            info["symmetries_discrete"] = [T.reshape(-1).tolist() for T in mm]
-        if model.symmetries_continuous:
-            info["symmetries_continuous"] = [
-                {"axis": s["axis"].tolist(), "offset": (s["offset"] * MM_PER_M).tolist()}
-                for s in model.symmetries_continuous
-            ]
-        infos[str(obj_id)] = info
+        infos[str(obj_id)] = _model_info_mm(model)
     write_json(models_dir / "models_info.json", infos)
+    all_names.update({str(i): str(name) for i, name in (names or {}).items()})
+    if all_names:
+        write_json(models_dir / NAMES_FILE, dict(sorted(all_names.items(), key=lambda item: int(item[0]))))
+
+
+def _model_info_mm(model: ObjectModel) -> dict[str, Any]:
+    """The ``models_info.json`` entry of ``model``: diameter, box and symmetries in millimetres."""
+    info: dict[str, Any] = {"diameter": model.diameter * MM_PER_M}
+    info.update({f"min_{a}": float(v) * MM_PER_M for a, v in zip("xyz", model.bbox_min)})
+    info.update({f"size_{a}": float(v) * MM_PER_M for a, v in zip("xyz", model.bbox_size)})
+    if len(model.symmetries_discrete):
+        mm = model.symmetries_discrete.copy()
+        mm[:, :3, 3] *= MM_PER_M
+        info["symmetries_discrete"] = [T.reshape(-1).tolist() for T in mm]
+    if model.symmetries_continuous:
+        info["symmetries_continuous"] = [
+            {"axis": np.asarray(s["axis"], float).tolist(), "offset": (np.asarray(s["offset"]) * MM_PER_M).tolist()}
+            for s in model.symmetries_continuous
+        ]
+    return info
+
+
+def read_object_names(root: str | Path, subdir: str = "models") -> dict[int, str]:
+    """``{obj_id: name}`` of ``root/subdir/names.json`` (module docstring); ``{}`` when there is none."""
+    path = Path(root) / subdir / NAMES_FILE
+    if not path.is_file():
+        return {}
+    names = int_keys(read_json(path), path)
+    bad = {i: name for i, name in names.items() if not isinstance(name, str) or not name}
+    if bad:
+        raise BopFormatError(f"{path}: names must be non-empty strings, got {bad}")
+    return names
 
 
 def object_model_from_mesh(obj_id: int, mesh: trimesh.Trimesh, **symmetries: Any) -> ObjectModel:
