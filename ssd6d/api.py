@@ -107,9 +107,10 @@ def load_detector(checkpoint: str | Path = "lmo", infer: DecoderConfig | Mapping
 
 def evaluate_results(results_csv, dataset_root, out_dir=None, **options) -> dict:
     """The metrics dict of a BOP results CSV on a BOP dataset (``ssd6d.eval.report.write_report``: keys
-    ``bop`` (AR and its recalls), ``paper`` (per-object F1, AP, pose IoU, VSS, ADD, ADD-S), ``markdown``, ...).
-    The report's files go to ``out_dir`` (None: a temporary folder, removed). ``options``: split,
-    models_subdir, names, detections (a BOP 2D-detections JSON: F1/AP from its boxes), targets."""
+    ``bop`` (AR and its recalls), ``paper`` (per-object F1, AP, pose IoU, VSS, ADD, ADD-S), ``coco`` (COCO's AP,
+    AP50, AP75 of the detections, None without), ``markdown``, ...). The report's files go to ``out_dir``
+    (None: a temporary folder, removed). ``options``: split, models_subdir, names, detections (a BOP
+    2D-detections JSON: F1/AP and COCO AP from its boxes), targets, coco_boxes ("amodal" or "modal")."""
     if out_dir is not None:
         return write_report(dataset_root, results_csv, out_dir, **options)
     with tempfile.TemporaryDirectory(prefix="ssd6d_eval_") as tmp:

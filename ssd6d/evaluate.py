@@ -3,9 +3,10 @@ on a BOP dataset (see conf/evaluate.yaml).
 
 Prints the per-object tables and writes them, metrics.json and the plots to ``out_dir``
 (``ssd6d.eval.report``); the note under the BOP table names where the targets came from (the dataset's
-test_targets_bop19.json, or made from the ground truth, with a warning when the file is missing). Detection
-boxes that are not boxes of their image stop it; repeated rows are reported. Returns the BOP AR (mean of the
-computed recalls) for sweeps.
+test_targets_bop19.json, or made from the ground truth, with a warning when the file is missing). With
+``detections=`` it also reports COCO-style detection AP (AP@[.5:.95], AP50, AP75 by pycocotools, as BOP's 2D
+detection task: ``ssd6d.eval.coco``). Detection boxes that are not boxes of their image stop it; repeated rows
+are reported. Returns the BOP AR (mean of the computed recalls) for sweeps.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def main(cfg: DictConfig) -> float:
     report = write_report(
         to_absolute_path(cfg.dataset_root), to_absolute_path(cfg.results), to_absolute_path(cfg.out_dir),
         split=cfg.split, models_subdir=cfg.models_subdir, targets=cfg.targets,
-        detections=to_absolute_path(cfg.detections) if cfg.detections else None,
+        detections=to_absolute_path(cfg.detections) if cfg.detections else None, coco_boxes=cfg.coco_boxes,
     )
     print(report["markdown"])
     print(f"report: {Path(to_absolute_path(cfg.out_dir)).resolve()}")

@@ -5,6 +5,9 @@
 
 - ``metrics.md`` (per-object tables like the paper's: F1, AP; pose IoU, VSS, ADD, ADD-S; and BOP's AR_VSD,
   AR_MSSD, AR_MSPD, AR), ``paper_metrics.csv``, ``bop_metrics.csv``, ``metrics.json``;
+- with a detections file, COCO-style detection AP (AP@[.5:.95], AP50, AP75 by pycocotools, as BOP's 2D
+  detection task: ``ssd6d.eval.coco``) in ``metrics.md`` and ``metrics.json``, and the files it was computed
+  on, ``coco_ground_truth.json`` and ``coco_detections.json`` (pycocotools' ``COCO`` / ``loadRes`` read them);
 - ``plots/``: F1 against the detection threshold, precision-recall, ADD(-S) recall against the threshold
   (fraction of the diameter), histograms of rotation and translation errors.
 
@@ -52,6 +55,7 @@ import numpy as np
 
 from ssd6d.data.bop import load_frames, load_models, load_targets, read_detections_json, read_results_csv
 from ssd6d.eval.bop import TOOLKIT_RULE, VISIB_GT_MIN, evaluate_bop
+from ssd6d.eval.coco import COCO_METRICS, coco_detection_ap, coco_ground_truth, coco_results
 from ssd6d.eval.detection import average_precision, f1_sweep, precision_recall_curve
 from ssd6d.eval.paper_records import link_detections, paper_records
 from ssd6d.eval.plots import (
@@ -197,6 +201,35 @@ def target_note(targets: str, targets_file: Path | None) -> str:
             ">= 0.1 (the BOP toolkit's earlier rule, not the leaderboard's).")
 
 
+def coco_section(coco: dict | None, why_not: str | None) -> str:
+    """The report's COCO AP table (values x 100) and what it was computed on, or why it was not."""
+    if coco is None:
+        return f"\n## COCO detection AP\n\n_Not computed: {why_not}._\n"
+    cells = " | ".join(f"{100 * coco[m]:.1f}" if coco[m] is not None else "n/a" for m in COCO_METRICS)
+    return (f"\n## COCO detection AP ({coco['detections']} detections, {coco['ground_truth']} ground-truth boxes, "
+            f"{coco['images']} images)\n\n| boxes | AP@[.5:.95] | AP50 | AP75 |\n|---|---|---|---|\n"
+            f"| {coco['boxes']} | {cells} |\n\n_pycocotools' COCOeval (bbox) on ground truth made as BOP's "
+            f"scene_gt_coco{'' if coco['boxes'] == 'amodal' else '_modal'}.json is, from scene_gt_info.json, for "
+            "the targets' images; the files: coco_ground_truth.json, coco_detections.json beside this report._\n")
+
+
+def write_coco(frames, models, boxes, out_dir: Path, coco_boxes: str) -> tuple[dict | None, str | None]:
+    """COCO detection AP of the detection ``boxes`` (``ssd6d.eval.coco``) with the files it is computed on
+    written to ``out_dir``; (None, why) without detections or without scene_gt_info.json boxes."""
+    if boxes is None:
+        return None, "it needs the network's boxes, detections=<detections.json>"
+    ground_truth = coco_ground_truth(frames, set(models), coco_boxes)
+    if ground_truth is None:
+        return None, "the dataset has no scene_gt_info.json (bbox_obj, bbox_visib) to take the boxes from"
+    results = coco_results(boxes, ground_truth)
+    write_text_atomic(out_dir / "coco_ground_truth.json", json.dumps(ground_truth))
+    write_text_atomic(out_dir / "coco_detections.json", json.dumps(results))
+    coco = coco_detection_ap(ground_truth, results)
+    counts = {"boxes": coco_boxes, "images": len(ground_truth["images"]),
+              "ground_truth": len(ground_truth["annotations"]), "detections": len(results)}
+    return {**coco, **counts}, None
+
+
 def evaluation_models(root) -> str:
     """The models folder BOP computes errors on: ``models_eval`` when the dataset has one, else ``models``."""
     return "models_eval" if (Path(root) / "models_eval").is_dir() else "models"
@@ -205,6 +238,7 @@ def evaluation_models(root) -> str:
 def write_report(
     dataset_root, results_csv, out_dir, split: str = "test", models_subdir: str | None = None,
     names: dict[int, str] | None = None, renderer=None, detections=None, targets: str = "toolkit",
+    coco_boxes: str = "amodal",
 ) -> dict:
     """Score ``results_csv`` against ``dataset_root/split`` and write the report (module docstring) to ``out_dir``.
 
@@ -212,8 +246,10 @@ def write_report(
     detections: BOP 2D detection results JSON (one box per estimate) for the detection metrics, or None
     (the rendered poses' boxes stand in). targets: valid ground truth of the BOP metrics, "toolkit" (the
     inst_count most visible instances, the BOP leaderboard's rule) or "visib_fract" (visib_fract >= 0.1).
-    Returns ``{"paper": rows, "bop": evaluate_bop result without per-estimate arrays, "notes": [str],
-    "markdown": str}``.
+    coco_boxes: the COCO AP's ground-truth boxes, "amodal" (BOP's default, the whole object's) or "modal"
+    (the visible part's), see ``ssd6d.eval.coco``.
+    Returns ``{"paper": rows, "bop": evaluate_bop result without per-estimate arrays, "coco": AP, AP50, AP75
+    and counts, or None, "notes": [str], "markdown": str}``.
     """
     root, out_dir, results_csv = Path(dataset_root), Path(out_dir), Path(results_csv)
     visib_gt_min = _target_rule(targets)
@@ -253,6 +289,7 @@ def write_report(
         if own_renderer:
             renderer.close()
 
+    coco, coco_missing = write_coco(frames, models, boxes, out_dir, coco_boxes)
     paper = paper_rows(records, names)
     bop_table = bop_rows(bop, names)
     notes = [detection_note(detections, len(boxes or ())), *input_notes]
@@ -263,6 +300,7 @@ def write_report(
         + "".join(f"\n_{note}_\n" for note in notes)
         + f"\n## BOP'19 metrics ({bop['targets_count']} targets)\n\n{format_markdown(bop_table, BOP_COLUMNS)}"
         + "".join(f"\n_{note}_\n" for note in bop_notes)
+        + coco_section(coco, coco_missing)
     )
     write_text_atomic(out_dir / "metrics.md", markdown)
     write_text_atomic(out_dir / "paper_metrics.csv", format_csv(paper, PAPER_COLUMNS))
@@ -273,6 +311,7 @@ def write_report(
     summary["targets_file"] = None if targets_file is None else str(targets_file)
     meta = {"detections": None if detections is None else str(detections), "notes": notes}
     write_text_atomic(out_dir / "metrics.json",
-                      json.dumps({"paper": paper, "paper_meta": meta, "bop": summary}, indent=1, default=str))
+                      json.dumps({"paper": paper, "paper_meta": meta, "bop": summary, "coco": coco}, indent=1,
+                                 default=str))
     write_plots(records, models, names, out_dir / "plots")
-    return {"paper": paper, "bop": summary, "notes": notes, "markdown": markdown}
+    return {"paper": paper, "bop": summary, "coco": coco, "notes": notes, "markdown": markdown}
