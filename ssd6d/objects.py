@@ -36,8 +36,8 @@ def report(added: AddedObject) -> str:
     """What was made of one file and how its units and symmetries were decided, for people."""
     imported, model = added.imported, added.model
     size_mm = " x ".join(f"{v * MM_PER_M:.1f}" for v in model.bbox_size)
-    units = (f"{imported.extent:.4g} units across: {imported.units} (guessed from the size; units=m|cm|mm|in "
-             "if not)" if imported.units_guessed else f"{imported.extent:.4g} {imported.units} across (units=)")
+    units = (f"{imported.extent:.6g} units across: {imported.units} (guessed from the size; units=m|cm|mm|in "
+             "if not)" if imported.units_guessed else f"{imported.extent:.6g} {imported.units} across (units=)")
     lines = [f"{imported.path} -> obj_{model.obj_id:06d}.ply ({added.name}, object {model.obj_id})",
              (f"  units: {units}; {size_mm} mm, diameter {model.diameter * MM_PER_M:.1f} mm; "
               f"{len(imported.mesh.faces)} faces, colours: {imported.colours}"),

@@ -21,12 +21,12 @@ def compose_train(overrides):
         return compose("train", overrides=overrides)
 
 
-def test_the_four_datasets_say_the_same_things():
-    assert DATASETS == ["demo", "icmi", "lm", "lmo"]
+def test_the_five_datasets_say_the_same_things():
+    assert DATASETS == ["custom", "demo", "icmi", "lm", "lmo"]  # custom: your own objects (ssd6d.objects add)
     for name in DATASETS:
         cfg = compose_train([f"+dataset={name}", "data.root=/r"])
         assert cfg.dataset.name == name and set(cfg.dataset) == {"name", "names", "test_split"}
-        assert cfg.data.camera is None  # <root>/camera.json
+        assert cfg.data.camera is None  # <root>/camera.json (custom: unless camera= says)
         if cfg.data.obj_ids is not None:
             assert set(cfg.data.obj_ids) <= set(cfg.dataset.names)  # every trained object has its name
 

@@ -59,8 +59,8 @@ def guess_units(extent: float, path) -> str:
         return "m"
     if extent <= MILLIMETRES_UP_TO:
         return "mm"
-    raise ValueError(f"{path}: its largest side is {extent:.6g} units: {extent:.3g} m in millimetres, too large for "
-                     f"an object to detect; give units=m|cm|mm|in (metres below {METRES_BELOW:g} units and "
+    raise ValueError(f"{path}: its largest side is {extent:.6g} units, {extent / 1000:.3g} m even in millimetres: "
+                     f"too large for an object to detect; give units=m|cm|mm|in (metres below {METRES_BELOW:g} units and "
                      f"millimetres up to {MILLIMETRES_UP_TO:g} are guessed)")
 
 

@@ -22,6 +22,7 @@ from ssd6d.data.bop import (
     load_scene,
     load_targets,
     object_model_from_mesh,
+    read_object_names,
     read_results_csv,
     write_models,
     write_results_csv,
@@ -423,3 +424,18 @@ def test_results_csv_bad_row(tmp_path):
     path.write_text("scene,im\n")
     with pytest.raises(BopFormatError, match=r"bad\.csv: header must be"):
         read_results_csv(path)
+
+
+def test_appending_models_keeps_the_objects_there_and_their_names(small_models):
+    root = small_models.parent
+    write_models(root, {8: object_model_from_mesh(8, trimesh.creation.icosphere(radius=0.02))}, names={8: "ball"},
+                 append=True)
+    assert sorted(load_models(root)) == [7, 8] and read_object_names(root) == {8: "ball"}
+    with pytest.raises(BopFormatError, match=r"models_info\.json: objects \[8\] are there already"):
+        write_models(root, {8: object_model_from_mesh(8, trimesh.creation.icosphere(radius=0.02))}, append=True)
+    write_models(root, {7: object_model_from_mesh(7, trimesh.creation.box(extents=(0.1, 0.1, 0.1)))})
+    assert sorted(load_models_info(small_models / "models_info.json")) == [7]  # without append: the folder anew
+    assert read_object_names(root) == {}
+    (small_models / "names.json").write_text('{"7": ""}')
+    with pytest.raises(BopFormatError, match=r"names\.json: names must be non-empty strings, got \{7: ''\}"):
+        read_object_names(root)

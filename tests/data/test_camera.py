@@ -54,3 +54,63 @@ def test_a_missing_or_malformed_camera_is_named(tmp_path):
         dataset_camera(tmp_path, {"fx": 400, "fy": 400})
     with pytest.raises(ValueError, match="fx, fy must be positive"):
         dataset_camera(tmp_path, {"fx": -1, "fy": 400, "cx": 1, "cy": 1, "width": 2, "height": 2})
+
+
+def photo_with_exif(path, size=(4000, 3000), **tags):
+    """A JPEG of ``size`` whose Exif holds ``tags`` (Pillow's ExifTags.Base names); Orientation in IFD0, the
+    rest in the Exif IFD, where cameras write them."""
+    from PIL import ExifTags, Image
+
+    exif = Image.Exif()
+    for name, value in tags.items():
+        tag = ExifTags.Base[name]
+        (exif if name == "Orientation" else exif.get_ifd(ExifTags.IFD.Exif))[tag] = value
+    Image.new("RGB", size).save(path, exif=exif)
+    return path
+
+
+def test_a_photo_gives_its_camera_from_the_35mm_equivalent_focal_length(tmp_path):
+    from ssd6d.data.camera import camera_from_photo
+
+    photo = photo_with_exif(tmp_path / "IMG_0001.jpg", FocalLengthIn35mmFilm=26)
+    K, width, height = camera_from_photo(photo)
+    focal = 26 * 5000 / 43.266615  # 26 mm of the 35 mm frame's 43.27 mm diagonal: the image's 5000 px diagonal
+    np.testing.assert_allclose(K, [[focal, 0, 1999.5], [0, focal, 1499.5], [0, 0, 1]], rtol=1e-6)
+    assert (width, height) == (4000, 3000)
+    # as data.camera: a path that is not a .json is a photo; scaled to the render size like a camera.json
+    np.testing.assert_allclose(training_intrinsics(tmp_path, "IMG_0001.jpg", 640, 480), scale_intrinsics(K, 0.16, 0.16))
+    turned = photo_with_exif(tmp_path / "portrait.jpg", FocalLengthIn35mmFilm=26, Orientation=6)
+    assert camera_from_photo(turned)[1:] == (3000, 4000)  # shown turned, as OpenCV reads it
+
+
+def test_a_photo_gives_its_camera_from_the_focal_length_and_the_sensor_resolution(tmp_path):
+    from ssd6d.data.camera import camera_from_photo
+
+    # 4.25 mm lens, 1000 sensor pixels per mm (unit 4): 4250 px; a 35 mm equivalent would win over it
+    photo = photo_with_exif(tmp_path / "a.jpg", FocalLength=4.25, FocalPlaneXResolution=1000.0, FocalPlaneResolutionUnit=4)
+    assert camera_from_photo(photo)[0][0, 0] == pytest.approx(4250.0)
+    inches = photo_with_exif(tmp_path / "b.jpg", FocalLength=4.25, FocalPlaneXResolution=25400.0)  # unit: inch
+    assert camera_from_photo(inches)[0][1, 1] == pytest.approx(4250.0)
+
+
+def test_a_photo_without_a_usable_focal_length_says_what_its_exif_lacks(tmp_path):
+    from ssd6d.data.camera import camera_from_photo
+
+    with pytest.raises(ValueError, match=r"no_exif\.jpg: its Exif has no focal length: .* camera\.json"):
+        camera_from_photo(photo_with_exif(tmp_path / "no_exif.jpg"))
+    with pytest.raises(ValueError, match=r"FocalLength 4\.25 mm but no sensor size \(FocalPlaneXResolution\)"):
+        camera_from_photo(photo_with_exif(tmp_path / "lens_only.jpg", FocalLength=4.25))
+    (tmp_path / "notes.txt").write_text("not a photo")
+    with pytest.raises(ValueError, match=r"notes\.txt: expected a camera\.json or a photo with Exif"):
+        dataset_camera(tmp_path, "notes.txt")
+
+
+def test_the_camera_setting_of_custom_objects_is_a_path_from_where_you_type_or_fields(tmp_path, monkeypatch):
+    from ssd6d.configs import camera_setting
+
+    monkeypatch.chdir(tmp_path)
+    assert camera_setting("camera.json") == str(tmp_path / "camera.json")
+    assert camera_setting("/abs/photo.jpg") == "/abs/photo.jpg"
+    assert camera_setting({"fx": None, "fy": None, "cx": None, "cy": None, "width": None, "height": None}) is None
+    assert camera_setting(None) is None
+    assert camera_setting({"fx": 500, "fy": 500, "cx": None}) == {"fx": 500, "fy": 500}  # cx named as missing

@@ -146,8 +146,8 @@ def _load_model(ply: Path, obj_id: int, info: dict) -> ObjectModel:
 def write_models(root: str | Path, models: dict[int, ObjectModel], subdir: str = "models",
                  names: dict[int, str] | None = None, append: bool = False) -> None:
     """Write ``root/subdir/obj_%06d.ply`` (binary PLY with vertex colours, mm) and ``models_info.json``, and
-    ``names.json`` when ``names`` are given. ``append``: keep the objects already there (their entries and
-    names); an id already there is a BopFormatError."""
+    ``names.json`` when there are ``names``. ``append``: keep the objects already there (their entries and
+    names); an id already there is a BopFormatError. Without it the folder's objects are these alone."""
     models_dir = Path(root) / subdir
     infos, all_names = {}, {}
     if append and (models_dir / "models_info.json").is_file():
@@ -166,6 +166,8 @@ def write_models(root: str | Path, models: dict[int, ObjectModel], subdir: str =
     all_names.update({str(i): str(name) for i, name in (names or {}).items()})
     if all_names:
         write_json(models_dir / NAMES_FILE, dict(sorted(all_names.items(), key=lambda item: int(item[0]))))
+    else:  # a folder written anew keeps no names of objects it no longer holds
+        (models_dir / NAMES_FILE).unlink(missing_ok=True)
 
 
 def _model_info_mm(model: ObjectModel) -> dict[str, Any]:
