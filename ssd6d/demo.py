@@ -44,6 +44,30 @@ def demo_config(overrides: list[str]):
         return compose("train", overrides=["+exp=demo", *overrides])
 
 
+def test_on_held_out_scenes(cfg, checkpoint, run_dir: Path) -> dict:
+    """Steps 2-4: render ``cfg.demo.test_images`` held-out scenes of ``cfg.data``'s objects (a stream of their
+    own) to ``run_dir/test_data``, detect them with ``checkpoint``, refine and verify, evaluate into ``run_dir``.
+    Any checkpoint trained on those objects is scored on the same scenes: the demo's own, or one of the same
+    meshes through ``python -m ssd6d.objects add`` (``experiments/custom_objects_vs_demo.py``). Returns the
+    evaluation report (``ssd6d.pipeline.test_checkpoint``)."""
+    print(f"[2/5] rendering {cfg.demo.test_images} held-out test scenes "
+          f"({cfg.demo.test_width} x {cfg.demo.test_height})")
+    # the training data's scenes at the test camera's size: same intrinsics scaled, so the network sees the same
+    # objects, while the refinement aligns contours at every pixel of the camera
+    data = instantiate(cfg.data, width=cfg.demo.test_width, height=cfg.demo.test_height, _convert_="all")
+    test_root = write_synthetic_dataset(run_dir / "test_data", data.generator, cfg.demo.test_images,
+                                        seed=cfg.seed + TEST_SEED_OFFSET, split="test")
+
+    refine = RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True))
+    infer = DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True))
+    print(f"[3/5] detection, refinement ({refine.mode}) and verification; [4/5] evaluation")
+    report = test_checkpoint(checkpoint, test_root, run_dir, infer, "test", refine, object_names(cfg))
+    print(report["markdown"])
+    if report["stages"]:
+        print(stage_summary(report["stages"]))
+    return report
+
+
 def run_demo(overrides: list[str]) -> dict:
     """Train, synthesise a test split, detect + refine + verify, evaluate. Returns the evaluation report."""
     run_dir = Path(demo_config(overrides).demo.run_dir or f"runs/demo/{time.strftime('%Y-%m-%d_%H-%M-%S')}")
@@ -56,22 +80,7 @@ def run_demo(overrides: list[str]) -> dict:
           f"({cfg.train.steps} steps, at most {cfg.train.max_minutes} min)")
     train(cfg, run_dir)
 
-    print(f"[2/5] rendering {cfg.demo.test_images} held-out test scenes "
-          f"({cfg.demo.test_width} x {cfg.demo.test_height})")
-    # the training data's scenes at the test camera's size: same intrinsics scaled, so the network sees the same
-    # objects, while the refinement aligns contours at every pixel of the camera
-    data = instantiate(cfg.data, width=cfg.demo.test_width, height=cfg.demo.test_height, _convert_="all")
-    test_root = write_synthetic_dataset(run_dir / "test_data", data.generator, cfg.demo.test_images,
-                                        seed=cfg.seed + TEST_SEED_OFFSET, split="test")
-
-    refine = RefineConfig.of(OmegaConf.to_container(cfg.refine, resolve=True))
-    infer = DecoderConfig.of(OmegaConf.to_container(cfg.infer, resolve=True))
-    print(f"[3/5] detection, refinement ({refine.mode}) and verification; [4/5] evaluation")
-    report = test_checkpoint(run_dir / "checkpoints" / "best.pt", test_root, run_dir,
-                             infer, "test", refine, object_names(cfg))
-    print(report["markdown"])
-    if report["stages"]:
-        print(stage_summary(report["stages"]))
+    report = test_on_held_out_scenes(cfg, run_dir / "checkpoints" / "best.pt", run_dir)
 
     real = cfg.demo.real_frames
     if real.checkpoint is not None:
