@@ -20,7 +20,8 @@ camera index) is detected frame by frame through the same per-image step: frame 
 overlays become one video, ``<stem>_poses.mp4`` (``camera0_poses.mp4``), at the source's frame rate. Its K is
 found as for images: ``intrinsics=`` a camera.json of the frames' size, else the checkpoint's K scaled to
 it (the right K only when the video was filmed with the training camera, or that camera's image resized). A
-camera runs until Ctrl-C, which keeps the results and the video of the frames done.
+camera runs until Ctrl-C, which keeps the results and the video of the frames done; a frame skipped
+(``on_error=skip``) is missing from the video, its number from results.csv.
 """
 
 from __future__ import annotations
