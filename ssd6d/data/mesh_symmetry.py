@@ -5,8 +5,8 @@ centroid) is a symmetry when the surface moved by it lies on itself: points samp
 near other samples (the 95th percentile of their nearest-sample distance under ``GEOMETRY_TOLERANCE`` of the
 diameter; scipy's cKDTree) and, for a coloured mesh, of the same colour (under ``COLOUR_MISMATCH`` of them differ
 by more than ``COLOUR_STEP`` in a channel): a label on one side breaks the shape's symmetry. On the LM-O demo
-meshes the glue's 180 deg about z scores 0.016 (BOP lists it as symmetric), every rotation of the ape and
-the duck 0.07 or more.
+meshes the glue's 180 deg about z scores 0.018 of the diameter (BOP lists a 178.5 deg one), every rotation
+tried of the ape and the duck 0.11 or more.
 
 Candidate axes: the model's x, y, z (CAD models are mostly drawn along them) and the principal axes of the
 surface's second moment (an order-2 axis is always one, an order >= 3 axis the one with a distinct moment).
