@@ -87,9 +87,9 @@ def import_mesh(path: str | Path, units: str | None = None) -> ImportedMesh:
                                  "textured OBJ/GLB detects better on photos")
     shape = trimesh.Trimesh(mesh.vertices, mesh.faces)  # vertices merged: an STL's triangles, a texture's seams
     if not shape.is_watertight:
-        imported.warnings.append(f"not watertight ({len(open_edges(shape))} open edges): renders show the "
-                                 "background through its holes (back faces are not drawn), which the real object "
-                                 "does not; the symmetry test and the box are not affected")
+        imported.warnings.append(f"not watertight ({len(open_edges(shape))} open edges): through its holes the "
+                                 "renders show its inside (back faces, shaded as seen from behind), a look the real "
+                                 "object does not have; the symmetry test and the box are not affected")
     return imported
 
 
