@@ -1,8 +1,8 @@
-"""One real LM-O frame through the shipped ``checkpoint=lmo`` as ``python -m ssd6d.detect`` runs it, with its stored
+"""One real LM-O frame through the shipped ``checkpoint=lmo`` (or others, ``--checkpoint``, each in turn) as ``python -m ssd6d.detect`` runs it, with its stored
 settings and with others side by side, in one run (same process, same frame, same templates).
 
     PYOPENGL_PLATFORM=egl .venv/bin/python benchmarks/bench_frame.py [--lmo-dir $SSD6D_LMO_DIR] [--repeats 2]
-        [--setting 'name:refine.preselect=12,infer.top_views=25,infer.top_inplanes=7' ...]
+        [--checkpoint lmo] [--checkpoint old.pt ...] [--setting 'name:refine.preselect=12,infer.top_views=25' ...]
 
 Each setting is the checkpoint's stored decoding and refinement with the given keys on top (``infer.*``,
 ``refine.*``, dotted as on the command line). Time: ``ssd6d.pipeline.detect_image`` (network, decoding,
@@ -46,18 +46,20 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--frame", type=int, default=0, help="index of the frame in the slice")
     parser.add_argument("--setting", action="append", default=[], help="name:key=value,... (repeatable)")
+    parser.add_argument("--checkpoint", action="append", default=[], help="a shipped name or a path (repeatable; "
+                        "default: lmo); each runs every setting over its own stored ones")
     args = parser.parse_args()
     lmo_dir = checked_lmo_dir(parser, args.lmo_dir, NEEDS)
     torch.set_num_threads(2)
-    stored = checkpoint_inference(read_checkpoint(resolve_checkpoint("lmo")))
     frame = load_frames(lmo_dir)[args.frame]
     rgb = (frame.read_rgb().permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
     print(f"frame {frame.scene_id}/{frame.im_id} ({rgb.shape[1]} x {rgb.shape[0]}), torch threads "
           f"{torch.get_num_threads()}, best of {args.repeats} after a warm-up\n")
-    print("| setting | detections | hypotheses refined | s per frame |\n|---|---|---|---|")
-    for spec in [STORED, *args.setting]:
+    print("| checkpoint | setting | detections | hypotheses refined | s per frame |\n|---|---|---|---|---|")
+    for checkpoint, spec in ((c, s) for c in args.checkpoint or ["lmo"] for s in [STORED, *args.setting]):
+        stored = checkpoint_inference(read_checkpoint(resolve_checkpoint(checkpoint)))
         name, infer, refine = settings(stored, spec)
-        detector, _, models = build_detector("lmo", infer)
+        detector, _, models = build_detector(checkpoint, infer)
         refine = RefineConfig.of(refine)
         templates = refine_templates(models, refine)
         detections = detect_image(detector, rgb, frame.K, refine, templates)  # warm-up
@@ -68,7 +70,7 @@ def main() -> None:
             best = min(best, time.perf_counter() - start)
         pool = detector.decoder.pool_size
         refined = min(pool, refine.preselect) if refine.preselect else pool
-        print(f"| {name.removesuffix(':') or spec} ({spec.partition(':')[2] or 'as stored'}) | {len(detections)} | "
+        print(f"| {checkpoint} | {name.removesuffix(':') or spec} ({spec.partition(':')[2] or 'as stored'}) | {len(detections)} | "
               f"{len(detections)} x {refined} | {best:.2f} |", flush=True)
 
 

@@ -15,13 +15,13 @@ from ssd6d.infer import DecoderConfig
 from ssd6d.model.checkpoint import read_checkpoint, resolve_checkpoint
 from ssd6d.refine import RefineConfig
 
-# docs/lmo_cpu.md: with its stored decoding (floor 0.1, 2 per object, top 20) the shipped file (2026-12-19: whole
-# boxes, occlusion, 4000 steps) scored F1 0.542, AR_MSPD 0.151, AR_MSSD 0.015 on the slice (refine=none) and, with
-# its stored refinement (depth prior 0.3 m, the verified depth search +-15 %, detections rescored by
-# verification), F1 0.582, AR_MSPD 0.282, AR_MSSD 0.123 (refine=rgb); the one before it 0.488 / 0.115 / 0.010
-# and 0.514 / 0.244 / 0.106
-FLOORS = {"none": {"F1": 0.50, "AR_MSPD": 0.13, "AR_MSSD": 0.010},
-          "rgb": {"F1": 0.55, "AR_MSPD": 0.26, "AR_MSSD": 0.11}}
+# docs/lmo_cpu.md: with its stored decoding (floor 0.1, 2 per object, top 20) the shipped file (2026-12-20: whole
+# boxes, occlusion, a box pose head per object that also corrects the box, 4000 steps) scored F1 0.581, AR_MSPD
+# 0.216, AR_MSSD 0.042 on the slice (refine=none) and, with its stored refinement (depth prior 0.3 m, the verified
+# depth search +-15 %, detections rescored by verification), F1 0.611, AR_MSPD 0.297, AR_MSSD 0.130 (refine=rgb);
+# the one before it (the SSD heads' views) 0.542 / 0.151 / 0.015 and 0.582 / 0.282 / 0.123
+FLOORS = {"none": {"F1": 0.55, "AR_MSPD": 0.19, "AR_MSSD": 0.030},
+          "rgb": {"F1": 0.58, "AR_MSPD": 0.27, "AR_MSSD": 0.115}}
 
 
 def test_shipped_checkpoint_is_self_contained_and_small():

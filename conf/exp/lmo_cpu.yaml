@@ -3,7 +3,8 @@
 #   python -m ssd6d.train +exp=lmo_cpu data.root=/path/to/bop/lmo
 # (the models/ of any BOP LM-O copy; no real image is used for training or to choose the checkpoint:
 # best.pt is chosen on held-out synthetic renders). ImageNet EfficientNet-Lite0, frozen, with two-layer
-# heads, at 256 px on 320 x 240 tiles of the camera (detection tiles test images the same way); batches
+# heads and a box pose head (each box's view and in-plane angle per object, and its corrected corners),
+# at 256 px on 320 x 240 tiles of the camera (detection tiles test images the same way); batches
 # composed from a level-2 view bank under randomized lights and materials, over randomized backgrounds with
 # distractors (conf/data/composed.yaml), half of them with their objects gathered so they hide each other;
 # boxes of the whole objects (data.box: whole, the default). Resumable: resume=<run dir>.
@@ -43,9 +44,10 @@ model:
   image_size: 256
   trainable_stages: 0
   head_channels: 128
-  box_pose: null          # views from the SSD heads: the box pose head per class (5000 steps) gets 0.265 of the
-                          # validation views right against 0.174, but chooses no better on held-out cluttered scenes
-                          # (approx. AR_MSSD 0.284 against 0.282) and worse on the real frames (docs/lmo_cpu.md)
+  box_pose: crop          # the pool's views from each box cut out at 96 px, one set of outputs per object, and
+  box_pose_per_class: true  # the box corrected by the same head (the translation comes from it): on held-out
+  box_refine: true        # cluttered scenes approx. AR_MSSD top 0.048 -> 0.083, pool's best 0.226 -> 0.280, chosen
+                          # 0.282 -> 0.312 against the SSD heads' views (docs/lmo_cpu.md, 2026-12-20)
   scales: null            # SSD's 0.1..0.9: LM-O objects are 30-140 px of a 256 px tile
 
 torch_threads: 1
@@ -61,8 +63,8 @@ train:
   log_every: 20
   val_every: 500
   checkpoint_every: 250
-  max_minutes: 120     # a cap: 4000 steps take ~35 min on 2026-12-19's two cores (1.9 steps/s), ~110 min
-                       # on 2026-12-17's (0.6 steps/s)
+  max_minutes: 120     # a cap: 4000 steps took 66 min on 2026-12-20's two cores shared with other work (1.0
+                       # steps/s; the SSD heads alone: 42 min at 1.6-1.9 steps/s), ~110 min on 2026-12-17's
 
 infer:                 # the test stage's decoding (conf/infer/), stored in the checkpoint
   score_threshold: 0.1 # a floor, not an operating point: it keeps 99 % of the true positives on held-out
