@@ -98,8 +98,11 @@ def test_resume_path_from_run_directory_or_file(tmp_path):
 
 
 def test_the_shipped_checkpoint_resumes_under_its_recipe_though_its_data_target_was_renamed():
-    """lmo.pt stores data._target_ = ssd6d.training.synthetic_data.SyntheticTrainingData, the module's old name;
-    resume checks read it as the current one, so +exp=lmo_cpu can continue it with no fixed setting changed."""
+    """lmo.pt resumes under +exp=lmo_cpu with no fixed setting changed, and so does a checkpoint that stores
+    data._target_ = ssd6d.training.synthetic_data.SyntheticTrainingData, the module's old name (lmo.pt until
+    2026-12-20): resume checks read it as the current one."""
+    import copy
+
     from hydra import compose, initialize_config_dir
 
     from ssd6d.configs import CONF_DIR
@@ -108,11 +111,13 @@ def test_the_shipped_checkpoint_resumes_under_its_recipe_though_its_data_target_
     from ssd6d.training.checkpoints import fixed_setting_changes
 
     payload = read_checkpoint(resolve_checkpoint("lmo"))
-    assert payload["extra"]["data"]["_target_"] == "ssd6d.training.synthetic_data.SyntheticTrainingData"
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("train", overrides=["+exp=lmo_cpu", "data.root=/any/lmo"])
     data = data_settings(cfg.data)
     assert data["_target_"] == "ssd6d.training.data_source.SyntheticTrainingData"
-    assert fixed_setting_changes(payload, payload["model_config"], payload["meta"], data, payload["objects"]) == []
+    old_name = copy.deepcopy(payload)
+    old_name["extra"]["data"]["_target_"] = "ssd6d.training.synthetic_data.SyntheticTrainingData"
+    for stored in (payload, old_name):
+        assert fixed_setting_changes(stored, stored["model_config"], stored["meta"], data, stored["objects"]) == []
     assert fixed_setting_changes(payload, payload["model_config"], payload["meta"], {**data, "_target_": "x.Y"},
                                  payload["objects"]) == [("data._target_", data["_target_"], "x.Y")]
