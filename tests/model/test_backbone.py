@@ -119,8 +119,12 @@ def test_pretrained_true_without_network_says_what_to_do(monkeypatch):
     def offline(*args, **kwargs):
         raise OSError("network is unreachable")
 
-    monkeypatch.setattr(timm_builder, "load_state_dict_from_hf", offline)
-    monkeypatch.setattr(timm_builder, "load_state_dict_from_url", offline)
+    # timm's download entry points (they moved between timm releases: 1.0.32 has no load_state_dict_from_url)
+    fetchers = [name for name in ("load_state_dict_from_hf", "load_state_dict_from_url", "download_cached_file")
+                if hasattr(timm_builder, name)]
+    assert fetchers, "timm.models._builder has none of the download functions this test cuts off"
+    for name in fetchers:
+        monkeypatch.setattr(timm_builder, name, offline)
     with pytest.raises(RuntimeError, match="could not download") as info:
         build_backbone("mobilenetv3_small_100", pretrained=True)
     assert "pretrained=/path/to/" in str(info.value) and "pretrained=false" in str(info.value)
