@@ -8,9 +8,10 @@ the 4 box offsets (``ssd6d.geometry.boxes`` encoding); ``pos``: the default boxe
 stays defined). View and in-plane targets are already symmetry-canonical; nothing special here.
 
 With a box pose head (``ssd6d.model.box_pose``) the predictions also hold ``box_view_logits`` (N, V) and
-``box_inplane_logits`` (N, R) of the N training instances, and ``forward`` gets their ``box_targets`` (views (N,),
-in-plane bins (N,)): ``total`` adds ``beta loss_box_view + gamma loss_box_inplane``, cross-entropies averaged
-over the instances. The SSD heads' view terms stay (the single-shot decision is still trained and measured).
+``box_inplane_logits`` (N, R; per view (N, V, R), read at the true view) of the N training instances, and
+``forward`` gets their ``box_targets`` (views (N,), in-plane bins (N,)): ``total`` adds
+``beta loss_box_view + gamma loss_box_inplane``, cross-entropies averaged over the instances. The SSD heads'
+view terms stay (the single-shot decision is still trained and measured).
 With ``box_refine`` the predictions hold ``box_deltas`` (N, 4) and ``box_targets`` a third tensor, the deltas
 from each (jittered) training box to the instance's box: ``total`` adds ``alpha loss_box_fit`` (smooth L1 summed
 over the 4 corners, averaged over the instances).
@@ -28,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ssd6d.data.targets import Targets
+from ssd6d.model.box_pose import inplane_given_views
 
 
 def hard_negative_mask(
@@ -119,7 +121,9 @@ class SSD6DLoss(nn.Module):
                 raise ValueError("the box pose head refines boxes: give box_targets (views, inplanes, box deltas)")
             if len(views):
                 parts["loss_box_view"] = F.cross_entropy(predictions["box_view_logits"], views)
-                parts["loss_box_inplane"] = F.cross_entropy(predictions["box_inplane_logits"], inplanes)
+                # per-view in-plane logits are read at the true view (ssd6d.model.box_pose)
+                parts["loss_box_inplane"] = F.cross_entropy(
+                    inplane_given_views(predictions["box_inplane_logits"], views), inplanes)
                 if refine:
                     parts["loss_box_fit"] = F.smooth_l1_loss(predictions["box_deltas"], box_targets[2],
                                                              reduction="sum") / len(views)

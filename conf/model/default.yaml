@@ -12,4 +12,5 @@ head_channels: 0         # > 0: a 3x3 conv + BN + ReLU of this width before each
 box_pose: null           # null = views from the SSD heads (the paper); crop | roi: a head that sees each box (ssd6d.model.box_pose)
 box_pose_crop: 96        # box_pose=crop: the crops' side in pixels
 box_pose_per_class: false  # box_pose: views and in-plane angles per class, chosen by the box's class (else shared)
+box_inplane_per_view: false  # box_pose: in-plane logits of each view (near the pole the in-plane label depends on the view)
 box_refine: false        # box_pose: the head also corrects each box, and the translation comes from the corrected one

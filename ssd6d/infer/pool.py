@@ -30,6 +30,7 @@ from torch import Tensor
 
 from ssd6d.geometry.box_translation import translation_from_box
 from ssd6d.geometry.rotation import ray_rotation
+from ssd6d.model.box_pose import inplane_given_views
 
 
 class HypothesisPool(NamedTuple):
@@ -103,7 +104,7 @@ def hypothesis_pool(
     Args:
         boxes: (N, 4) xyxy pixels. K: (N, 3, 3) intrinsics of each detection's image.
         labels: (N,) long 0-based classes, indexing the per-class tables.
-        view_logits: (N, V); inplane_logits: (N, R).
+        view_logits: (N, V); inplane_logits: (N, R), or (N, V, R) per view (``ssd6d.model.box_pose``).
         rotations: (V, R, 3, 3) of the (view, in-plane) pairs (shared by all classes).
         diag: (C, V, R) and centre_offset: (C, V, R, 2), the classes' reference tables at ``z_ref``.
         view_mask: (C, V) bool, the views each class can take (at least one per class).
@@ -116,16 +117,18 @@ def hypothesis_pool(
         HypothesisPool with P = min(top_views, V) * min(top_inplanes, R).
     """
     N, V = view_logits.shape
-    R_bins = inplane_logits.shape[1]
+    R_bins = inplane_logits.shape[-1]
     if not view_mask.any(dim=1).all():
         raise ValueError("view_mask leaves a class without any view")
     masked = view_logits.masked_fill(~view_mask[labels], float("-inf"))
     view_p, view_idx = masked.softmax(dim=1).topk(min(top_views, V), dim=1)  # (N, v)
-    inplane_p, inplane_idx = inplane_logits.softmax(dim=1).topk(min(top_inplanes, R_bins), dim=1)  # (N, r)
-    v, r = view_idx.shape[1], inplane_idx.shape[1]
+    # each pooled view's best in-plane angles (the same for every view unless the logits are per view)
+    inplane_p, inplane_idx = (inplane_given_views(inplane_logits, view_idx).softmax(dim=-1)
+                              .topk(min(top_inplanes, R_bins), dim=-1))  # (N, v, r)
+    v, r = view_idx.shape[1], inplane_idx.shape[2]
     view_idx = view_idx[:, :, None].expand(N, v, r).reshape(N, v * r)
-    inplane_idx = inplane_idx[:, None, :].expand(N, v, r).reshape(N, v * r)
-    scores = (view_p[:, :, None] * inplane_p[:, None, :]).reshape(N, v * r)
+    inplane_idx = inplane_idx.reshape(N, v * r)
+    scores = (view_p[:, :, None] * inplane_p).reshape(N, v * r)
     P = v * r
 
     class_idx = labels[:, None].expand(N, P)

@@ -18,6 +18,15 @@ depth comes from the box, and the SSD heads' boxes put it 7-11 % off): ``box_del
 move in units of ``DELTA_UNIT`` x the box's width or height (``box_deltas``, ``apply_box_deltas``). It sees
 the object at ``crop_size`` pixels, where the SSD heads regress from one cell of a coarse map.
 
+With ``inplane_per_view`` the in-plane logits are those of each view, (N, V, R): the in-plane label is the turn
+left after the pose's view is snapped to its nearest label view, and near the pole, where "up" turns fast with
+the view's azimuth, that turn depends on which view it was snapped to (the label view's in-plane bin agrees with
+the turn about the object's own viewing ray for 97 % of the poses at the equator and 40 % near the pole, at
+level 1). A head with one in-plane answer for all views must guess; here each view has its own (a shared part
+plus a per-view correction, which starts at zero), read at the true view in training, at each pooled view in
+the hypothesis pool, and summed over the views' probabilities for the in-plane accuracy
+(``inplane_given_views``, ``marginal_inplane_logits``).
+
 Boxes are xyxy pixels of the network input, one (n_i, 4) tensor per image or a flat (N, 4) tensor with its
 (N,) image indices. The labels are the SSD heads' (ray-relative view and in-plane, ``ssd6d.data.dataset``):
 cutting a crop out of the image does not change how the object looks.
@@ -41,12 +50,29 @@ DELTA_UNIT = TRAINING_JITTER  # box deltas in units of the training jitter: targ
 
 
 class BoxPose(NamedTuple):
-    """The box pose head's outputs for N boxes: view (N, V) and in-plane (N, R) logits, and with
-    ``refine_box`` the corner deltas (N, 4) towards the object's box (else None)."""
+    """The box pose head's outputs for N boxes: view (N, V) and in-plane (N, R) logits ((N, V, R) with
+    ``inplane_per_view``: those of each view), and with ``refine_box`` the corner deltas (N, 4) towards the
+    object's box (else None)."""
 
     view_logits: Tensor
     inplane_logits: Tensor
     box_deltas: Tensor | None = None
+
+
+def inplane_given_views(inplane_logits: Tensor, views: Tensor) -> Tensor:
+    """In-plane logits (N, R) or per view (N, V, R) -> those at ``views`` (N,) or (N, k) -> (N, R) or (N, k, R)."""
+    if inplane_logits.dim() == 2:
+        return inplane_logits if views.dim() == 1 else inplane_logits[:, None].expand(-1, views.shape[1], -1)
+    rows = torch.arange(len(views), device=views.device)
+    return inplane_logits[rows, views] if views.dim() == 1 else inplane_logits[rows[:, None], views]
+
+
+def marginal_inplane_logits(view_logits: Tensor, inplane_logits: Tensor) -> Tensor:
+    """(N, R) log-probabilities of the in-plane bins over all views, ``log sum_v p(v) p(r | v)``, of per-view
+    in-plane logits (N, V, R); (N, R) logits are returned as they are."""
+    if inplane_logits.dim() == 2:
+        return inplane_logits
+    return torch.logsumexp(view_logits.log_softmax(-1)[..., None] + inplane_logits.log_softmax(-1), dim=1)
 
 
 def box_sizes(boxes: Tensor) -> Tensor:
@@ -93,12 +119,13 @@ class BoxPoseHead(nn.Module):
         crop_size: the crops' side in pixels (``source="crop"``).
         per_class: views and in-plane angles per class, chosen by each box's label (else shared by all classes).
         refine_box: also regress each box's corners towards the object's box (shared by all classes).
+        inplane_per_view: in-plane logits of each view (module docstring).
         width: the convolutions' channels.
     """
 
     def __init__(self, in_channels: Sequence[int], num_classes: int, num_views: int, num_inplanes: int,
                  source: str = "crop", crop_size: int = 96, per_class: bool = False, refine_box: bool = False,
-                 width: int = 128):
+                 inplane_per_view: bool = False, width: int = 128):
         super().__init__()
         if source not in SOURCES:
             raise ValueError(f"box_pose source must be one of {SOURCES}, got {source!r}")
@@ -116,6 +143,11 @@ class BoxPoseHead(nn.Module):
         self.num_sets = num_classes if per_class else 1  # sets of view / in-plane outputs
         self.view = nn.Linear(256, self.num_sets * num_views)
         self.inplane = nn.Linear(256, self.num_sets * num_inplanes)
+        self.inplane_per_view = None
+        if inplane_per_view:  # the per-view correction of the shared in-plane logits, zero at the start
+            self.inplane_per_view = nn.Linear(256, self.num_sets * num_views * num_inplanes)
+            nn.init.zeros_(self.inplane_per_view.weight)
+            nn.init.zeros_(self.inplane_per_view.bias)
         self.box = nn.Linear(256, 4) if refine_box else None
 
     def forward(self, images: Tensor, maps: Sequence[Tensor] | None, image_idx: Tensor, boxes: Tensor, labels: Tensor,
@@ -125,7 +157,9 @@ class BoxPoseHead(nn.Module):
         with ``per_class`` only);
         backbone: images -> maps (for ``"crop"``)."""
         if len(boxes) == 0:
-            return BoxPose(images.new_zeros(0, self.num_views), images.new_zeros(0, self.num_inplanes),
+            inplane_shape = (0, self.num_inplanes) if self.inplane_per_view is None else (0, self.num_views,
+                                                                                          self.num_inplanes)
+            return BoxPose(images.new_zeros(0, self.num_views), images.new_zeros(inplane_shape),
                            None if self.box is None else images.new_zeros(0, 4))
         size = images.shape[-1]
         if self.source == "crop":
@@ -142,6 +176,9 @@ class BoxPoseHead(nn.Module):
         sets = labels if self.num_sets > 1 else torch.zeros_like(labels)
         views = self.view(h).view(len(h), self.num_sets, self.num_views)[rows, sets]
         inplanes = self.inplane(h).view(len(h), self.num_sets, self.num_inplanes)[rows, sets]
+        if self.inplane_per_view is not None:
+            per_view = self.inplane_per_view(h).view(len(h), self.num_sets, self.num_views, self.num_inplanes)
+            inplanes = inplanes[:, None] + per_view[rows, sets]
         return BoxPose(views, inplanes, None if self.box is None else self.box(h))
 
 

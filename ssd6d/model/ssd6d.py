@@ -14,8 +14,8 @@ With a box pose head (``box_pose="crop"`` or ``"roi"``, ``ssd6d.model.box_pose``
 angles come from it instead, per detected box: ``forward`` also returns ``pose_maps`` (the backbone's maps, for
 ``box_pose_logits``), and given ``boxes`` (one (n_i, 4) tensor per image, xyxy input pixels: the training
 instances) and their ``box_labels`` (one (n_i,) tensor of 0-based foreground classes per image)
-``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R) of them, images in order (with ``box_refine`` also
-``box_deltas`` (N, 4), ``ssd6d.model.box_pose.box_deltas``).
+``box_view_logits`` (N, V) and ``box_inplane_logits`` (N, R; (N, V, R) with ``box_inplane_per_view``) of them,
+images in order (with ``box_refine`` also ``box_deltas`` (N, 4), ``ssd6d.model.box_pose.box_deltas``).
 """
 
 from __future__ import annotations
@@ -36,8 +36,9 @@ class SSD6D(nn.Module):
     the boxes per location; ``scales`` (maps + 1 fractions of the image side) default to ``linear_scales``;
     ``head_channels``: see ``PredictionHeads`` (0 = the paper's single 3x3 convolution per map);
     ``box_pose``: None (the paper's: views from the SSD heads), ``"crop"`` or ``"roi"`` (``BoxPoseHead``, with
-    crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``, and with ``box_refine`` a
-    correction of each box that the translation then comes from).
+    crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``, in-plane logits of each view
+    with ``box_inplane_per_view``, and with ``box_refine`` a correction of each box that the translation then
+    comes from).
     """
 
     def __init__(
@@ -53,10 +54,11 @@ class SSD6D(nn.Module):
         box_pose_crop: int = 96,
         box_pose_per_class: bool = False,
         box_refine: bool = False,
+        box_inplane_per_view: bool = False,
     ):
         super().__init__()
-        if box_refine and box_pose is None:
-            raise ValueError("box_refine needs a box pose head (box_pose: crop or roi)")
+        if (box_refine or box_inplane_per_view) and box_pose is None:
+            raise ValueError("box_refine and box_inplane_per_view need a box pose head (box_pose: crop or roi)")
         num_maps = len(backbone.out_channels)
         if aspect_ratios is None:
             if num_maps != len(DEFAULT_ASPECT_RATIOS):
@@ -82,7 +84,7 @@ class SSD6D(nn.Module):
         )
         self.box_pose = (None if box_pose is None else
                          BoxPoseHead(backbone.out_channels, num_classes, num_views, num_inplanes, box_pose,
-                                     box_pose_crop, box_pose_per_class, box_refine))
+                                     box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view))
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
         self._priors: dict[int, torch.Tensor] = {}
@@ -140,7 +142,7 @@ class SSD6D(nn.Module):
 
     def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor, boxes: torch.Tensor,
                         labels: torch.Tensor) -> BoxPose:
-        """View (N, V) and in-plane (N, R) logits (and with ``box_refine`` corner deltas (N, 4)) of boxes (N, 4)
+        """View (N, V) and in-plane (N, R; per view (N, V, R)) logits (and with ``box_refine`` corner deltas (N, 4)) of boxes (N, 4)
         xyxy in images[image_idx] (the network input that gave ``outputs``) of 0-based classes ``labels`` (N,),
         from the box pose head."""
         if self.box_pose is None:
@@ -165,13 +167,14 @@ def build_ssd6d(
     box_pose_crop: int = 96,
     box_pose_per_class: bool = False,
     box_refine: bool = False,
+    box_inplane_per_view: bool = False,
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
-    ``box_pose_per_class`` and ``box_refine`` as in ``SSD6D``. Raises ValueError for an input too small for the backbone."""
+    ``box_pose_per_class``, ``box_refine`` and ``box_inplane_per_view`` as in ``SSD6D``. Raises ValueError for an input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
     kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}
@@ -180,4 +183,4 @@ def build_ssd6d(
     )
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
-                 box_pose_crop, box_pose_per_class, box_refine)
+                 box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view)

@@ -6,7 +6,8 @@ Metrics (``val/`` prefix):
   boxes (the boxes matched to an instance, as in training; class over background + C, view and in-plane
   whatever the class), and ``mean_accuracy``, their mean;
 - with a box pose head (``ssd6d.model.box_pose``): ``box_view_accuracy``, ``box_inplane_accuracy``, its argmax
-  correctness on every instance at its exact box, and ``mean_accuracy`` averages class and these two instead
+  correctness on every instance at its exact box (per-view in-plane logits summed over the view probabilities,
+  ``marginal_inplane_logits``), and ``mean_accuracy`` averages class and these two instead
   (they are the views the pool is made of);
 - ``precision``, ``recall``, ``f1``: decoded detections (score > ``score_threshold``, per-class NMS)
   greedily matched to the ground-truth boxes at IoU > 0.5 with the right class (``ssd6d.eval.detection``);
@@ -30,6 +31,7 @@ from torchvision.utils import draw_bounding_boxes
 from ssd6d.eval.detection import match_detections_to_gt
 from ssd6d.eval.stages import VISIBILITY_BINS
 from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detections
+from ssd6d.model.box_pose import marginal_inplane_logits
 from ssd6d.training.batches import TrainingBatch, instance_pose_targets
 
 # (metric name, lo, hi) of each visible-fraction bin of the stage report: recall_visib_0-0.5, ...
@@ -107,8 +109,10 @@ def validate(
         else:
             boxes, classes, box_targets = instance_pose_targets(batch.ground_truth, device)
             outputs = model(batch.images, boxes, classes)
-            for name, labels in zip(("box_view", "box_inplane"), box_targets):
-                sums[f"val/{name}_accuracy"] += float((outputs[f"{name}_logits"].argmax(-1) == labels).sum())
+            inplane = marginal_inplane_logits(outputs["box_view_logits"], outputs["box_inplane_logits"])
+            for name, logits, labels in zip(("box_view", "box_inplane"), (outputs["box_view_logits"], inplane),
+                                            box_targets):
+                sums[f"val/{name}_accuracy"] += float((logits.argmax(-1) == labels).sum())
             num_instances += len(box_targets[0])
         for key, value in loss_fn(outputs, batch.targets, box_targets).items():
             if key != "num_pos":

@@ -227,3 +227,80 @@ def test_the_detector_takes_the_translation_from_the_refined_box(tmp_path):
     assert torch.allclose(refined.boxes[inside], expected[inside], atol=1e-3)
     depth_ratio = refined.pool_t[inside, 0, 2] / plain.pool_t[inside, 0, 2]
     assert torch.allclose(depth_ratio, torch.full_like(depth_ratio, 1 / 0.8), rtol=1e-3)
+
+
+def per_view_model() -> SSD6D:
+    """A head with in-plane logits of each view whose per-view part is not zero (it starts at zero)."""
+    model = SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="crop",
+                  box_pose_crop=64, box_pose_per_class=True, box_inplane_per_view=True).eval()
+    torch.manual_seed(1)
+    torch.nn.init.normal_(model.box_pose.inplane_per_view.weight, std=0.5)
+    return model
+
+
+def test_per_view_inplane_logits_start_as_the_shared_ones_and_differ_by_view_and_class():
+    model = per_view_model()
+    images, boxes, classes = torch.rand(2, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]]),
+                                                      torch.tensor([[30.0, 10.0, 90.0, 60.0]])], [torch.tensor([1]),
+                                                                                                  torch.tensor([0])]
+    with torch.no_grad():
+        logits = model(images, boxes, classes)["box_inplane_logits"]
+        torch.nn.init.zeros_(model.box_pose.inplane_per_view.weight)
+        shared = model(images, boxes, classes)["box_inplane_logits"]
+    assert logits.shape == (2, 25, 5)
+    assert (logits[:, 0] - logits[:, 1]).abs().max() > 1e-3  # each view its own in-plane answer
+    assert torch.allclose(shared, shared[:, :1].expand_as(shared))  # zero correction: one answer for all views
+    with torch.no_grad():
+        empty = model.box_pose_logits(images, {}, torch.zeros(0, dtype=torch.long), torch.zeros(0, 4),
+                                      torch.zeros(0, dtype=torch.long))
+    assert empty.inplane_logits.shape == (0, 25, 5)
+    with pytest.raises(ValueError, match="box pose head"):
+        SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_inplane_per_view=True)
+
+
+def test_per_view_inplane_logits_are_read_at_the_true_view_in_the_loss_and_summed_for_the_accuracy():
+    from ssd6d.model.box_pose import inplane_given_views, marginal_inplane_logits
+
+    g = torch.Generator().manual_seed(0)
+    view_logits, inplane_logits = torch.randn(3, 4, generator=g), torch.randn(3, 4, 5, generator=g)
+    views = torch.tensor([2, 0, 3])
+    assert torch.equal(inplane_given_views(inplane_logits, views), inplane_logits[torch.arange(3), views])
+    flat = torch.randn(3, 5, generator=g)
+    assert torch.equal(inplane_given_views(flat, views), flat)
+    assert torch.equal(inplane_given_views(flat, views[:, None].repeat(1, 2)), flat[:, None].expand(3, 2, 5))
+    marginal = marginal_inplane_logits(view_logits, inplane_logits).exp()
+    expected = (view_logits.softmax(1)[:, :, None] * inplane_logits.softmax(2)).sum(1)
+    assert torch.allclose(marginal, expected, atol=1e-6) and torch.allclose(marginal.sum(1), torch.ones(3))
+    assert torch.equal(marginal_inplane_logits(view_logits, flat), flat)
+
+    model = per_view_model().train()
+    images, gt = torch.rand(2, 3, S, S), two_instances()
+    outputs = model(images, [t["boxes"] for t in gt], [t["labels"] - 1 for t in gt])
+    outputs = {k: v.detach() if torch.is_tensor(v) else v for k, v in outputs.items()}
+    box_targets = (torch.tensor([3, 7]), torch.tensor([2, 0]))
+    parts = SSD6DLoss()(outputs, assign_targets_batch(model.priors(S), gt), box_targets)
+    at_true = F.cross_entropy(outputs["box_inplane_logits"][torch.arange(2), box_targets[0]], box_targets[1])
+    at_other = F.cross_entropy(outputs["box_inplane_logits"][:, 0], box_targets[1])
+    assert math.isclose(float(parts["loss_box_inplane"]), float(at_true), rel_tol=1e-6)
+    assert abs(float(at_true) - float(at_other)) > 1e-4
+
+
+def test_the_pool_takes_each_views_own_best_inplane_angles():
+    from ssd6d.infer import ReferenceTable, hypothesis_pool
+
+    views, inplanes = view_sphere(1), inplane_angles(-30, 30, 15)
+    box = torch.tensor([[-0.05, -0.03, -0.02], [0.05, 0.03, 0.02]])
+    points = torch.stack(torch.meshgrid(*box.T, indexing="ij"), -1).reshape(-1, 3)
+    table = ReferenceTable.build(points, views, inplanes, cache_dir=None)
+    view_logits = torch.full((1, 25), -20.0)
+    view_logits[0, [4, 9]] = torch.tensor([3.0, 2.0])
+    inplane_logits = torch.zeros(1, 25, 5)
+    inplane_logits[0, 4, 1], inplane_logits[0, 9, 3] = 6.0, 6.0  # view 4 is sure of bin 1, view 9 of bin 3
+    pool = hypothesis_pool(torch.tensor([[200.0, 150, 300, 260]]), torch.tensor([[[500.0, 0, 320], [0, 500, 240],
+                                                                                  [0, 0, 1]]]),
+                           torch.tensor([0]), view_logits, inplane_logits, table.rotations, table.diag[None],
+                           table.centre_offset[None], torch.ones(1, 25, dtype=torch.bool), top_views=2,
+                           top_inplanes=1)
+    assert pool.view_idx.tolist() == [[4, 9]] and pool.inplane_idx.tolist() == [[1, 3]]
+    pv, pr = view_logits.softmax(1)[0], inplane_logits.softmax(2)[0]
+    assert torch.allclose(pool.scores[0], torch.stack([pv[4] * pr[4, 1], pv[9] * pr[9, 3]]))
