@@ -304,3 +304,21 @@ def test_the_pool_takes_each_views_own_best_inplane_angles():
     assert pool.view_idx.tolist() == [[4, 9]] and pool.inplane_idx.tolist() == [[1, 3]]
     pv, pr = view_logits.softmax(1)[0], inplane_logits.softmax(2)[0]
     assert torch.allclose(pool.scores[0], torch.stack([pv[4] * pr[4, 1], pv[9] * pr[9, 3]]))
+
+
+def test_per_view_inplane_logits_round_trip_through_a_checkpoint(tmp_path):
+    from ssd6d.model.checkpoint import load_checkpoint, save_checkpoint
+
+    config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
+              "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "box_inplane_per_view": True}
+    meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
+            "inplane_step_deg": 15.0, "image_size": S, "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S,
+            "height": S, "dataset_root": "/toy"}
+    model = build_ssd6d(**config).eval()
+    torch.nn.init.normal_(model.box_pose.inplane_per_view.weight, std=0.5)
+    loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "per_view.pt", model, config, meta))
+    images, boxes, classes = torch.rand(1, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]])], [torch.tensor([1])]
+    with torch.no_grad():
+        expected = model(images, boxes, classes)["box_inplane_logits"]
+        assert expected.shape == (1, 25, 5)
+        assert torch.allclose(loaded(images, boxes, classes)["box_inplane_logits"], expected, atol=1e-6)
