@@ -28,7 +28,11 @@ from hydra.utils import instantiate
 import ssd6d.assets  # noqa: F401  (registers the config resolvers, e.g. the demo's model folder)
 from ssd6d.configs import CONF_DIR
 from ssd6d.data.dataset import collate_detection
-from ssd6d.geometry.rotation import geodesic_angle, lookat_rotation, nearest_view_inplane, rotation_from_view_inplane
+from ssd6d.geometry.rotation import (
+    geodesic_angle,
+    nearest_view_inplane,
+    rotation_from_view_inplane,
+)
 from ssd6d.model.box_pose import flat_boxes, inplane_given_views, marginal_inplane_logits
 from ssd6d.model.checkpoint import load_checkpoint
 

@@ -142,9 +142,9 @@ class SSD6D(nn.Module):
 
     def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor, boxes: torch.Tensor,
                         labels: torch.Tensor) -> BoxPose:
-        """View (N, V) and in-plane (N, R; per view (N, V, R)) logits (and with ``box_refine`` corner deltas (N, 4)) of boxes (N, 4)
-        xyxy in images[image_idx] (the network input that gave ``outputs``) of 0-based classes ``labels`` (N,),
-        from the box pose head."""
+        """View (N, V) and in-plane (N, R; per view (N, V, R)) logits (and with ``box_refine`` corner deltas
+        (N, 4)) of boxes (N, 4) xyxy in images[image_idx] (the network input that gave ``outputs``) of 0-based
+        classes ``labels`` (N,), from the box pose head."""
         if self.box_pose is None:
             raise ValueError("this network has no box pose head (box_pose=None): its views come from the SSD heads")
         return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes, labels,
@@ -174,7 +174,8 @@ def build_ssd6d(
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
-    ``box_pose_per_class``, ``box_refine`` and ``box_inplane_per_view`` as in ``SSD6D``. Raises ValueError for an input too small for the backbone."""
+    ``box_pose_per_class``, ``box_refine`` and ``box_inplane_per_view`` as in ``SSD6D``. Raises ValueError for an
+    input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
     kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}

@@ -145,21 +145,26 @@ def test_build_ssd6d_stores_the_head_and_rejects_an_unknown_source():
         build_ssd6d("mobilenetv3_small_100", 2, 25, 5, S, box_pose="zoom")
 
 
-def test_the_head_round_trips_through_a_checkpoint(tmp_path):
+@pytest.mark.parametrize("per_view", [False, True])
+def test_the_head_round_trips_through_a_checkpoint(tmp_path, per_view):
     from ssd6d.model.checkpoint import load_checkpoint, save_checkpoint
 
     config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
-              "image_size": S, "box_pose": "crop", "box_pose_crop": 64}
+              "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "box_inplane_per_view": per_view}
     meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
             "inplane_step_deg": 15.0, "image_size": S, "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S,
             "height": S, "dataset_root": "/toy"}
     torch.manual_seed(0)
     model = build_ssd6d(**config).eval()
+    if per_view:  # a trained per-view correction, not its zero start
+        torch.nn.init.normal_(model.box_pose.inplane_per_view.weight, std=0.5)
     loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "box.pt", model, config, meta))
     images, boxes, classes = torch.rand(1, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]])], [torch.tensor([1])]
     with torch.no_grad():
-        assert torch.allclose(loaded(images, boxes, classes)["box_view_logits"],
-                              model(images, boxes, classes)["box_view_logits"])
+        saved, restored = model(images, boxes, classes), loaded(images, boxes, classes)
+    assert torch.allclose(restored["box_view_logits"], saved["box_view_logits"])
+    assert torch.allclose(restored["box_inplane_logits"], saved["box_inplane_logits"], atol=1e-6)
+    assert saved["box_inplane_logits"].shape == ((1, 25, 5) if per_view else (1, 5))
     assert loaded.box_pose.source == "crop" and loaded.box_pose.crop_size == 64
 
 
@@ -304,21 +309,3 @@ def test_the_pool_takes_each_views_own_best_inplane_angles():
     assert pool.view_idx.tolist() == [[4, 9]] and pool.inplane_idx.tolist() == [[1, 3]]
     pv, pr = view_logits.softmax(1)[0], inplane_logits.softmax(2)[0]
     assert torch.allclose(pool.scores[0], torch.stack([pv[4] * pr[4, 1], pv[9] * pr[9, 3]]))
-
-
-def test_per_view_inplane_logits_round_trip_through_a_checkpoint(tmp_path):
-    from ssd6d.model.checkpoint import load_checkpoint, save_checkpoint
-
-    config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
-              "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "box_inplane_per_view": True}
-    meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
-            "inplane_step_deg": 15.0, "image_size": S, "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S,
-            "height": S, "dataset_root": "/toy"}
-    model = build_ssd6d(**config).eval()
-    torch.nn.init.normal_(model.box_pose.inplane_per_view.weight, std=0.5)
-    loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "per_view.pt", model, config, meta))
-    images, boxes, classes = torch.rand(1, 3, S, S), [torch.tensor([[10.0, 20.0, 50.0, 70.0]])], [torch.tensor([1])]
-    with torch.no_grad():
-        expected = model(images, boxes, classes)["box_inplane_logits"]
-        assert expected.shape == (1, 25, 5)
-        assert torch.allclose(loaded(images, boxes, classes)["box_inplane_logits"], expected, atol=1e-6)
