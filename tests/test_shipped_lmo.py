@@ -19,9 +19,10 @@ from ssd6d.refine import RefineConfig
 # boxes, occlusion, a box pose head per object that also corrects the box, 4000 steps) scored F1 0.581, AR_MSPD
 # 0.216, AR_MSSD 0.042 on the slice (refine=none) and, with its stored refinement (depth prior 0.3 m, the verified
 # depth search +-15 %, detections rescored by verification), F1 0.611, AR_MSPD 0.297, AR_MSSD 0.130 (refine=rgb);
+# since 2026-12-23 the chosen poses are polished on sharper edges (refine.polish): 0.611 / 0.307 / 0.165;
 # the one before it (the SSD heads' views) 0.542 / 0.151 / 0.015 and 0.582 / 0.282 / 0.123
 FLOORS = {"none": {"F1": 0.55, "AR_MSPD": 0.19, "AR_MSSD": 0.030},
-          "rgb": {"F1": 0.58, "AR_MSPD": 0.27, "AR_MSSD": 0.115}}
+          "rgb": {"F1": 0.58, "AR_MSPD": 0.28, "AR_MSSD": 0.150}}
 
 
 def test_shipped_checkpoint_is_self_contained_and_small():

@@ -78,6 +78,9 @@ refine:                # the test stage's refinement (conf/refine/), stored in t
   depth_search: 0.15   # then each pose's depth (along its ray) scaled by the best-verified factor in 0.85..1.15:
                        # on the same synthetic scenes AR_MSSD 0.343 -> 0.392, AR_MSPD 0.588 -> 0.597
   depth_step: 0.01
+                       # (refine.polish, on by default since 2026-12-23, then polishes each chosen pose on sharper
+                       # edges: held-out cluttered / occluded scenes, chosen approx. AR_MSSD 0.312 / 0.344 -> 0.362
+                       # / 0.404; real frames BOP AR_MSSD 0.130 -> 0.165)
   rgb:
     prior_sigma: [0.3, 0.3, 0.3, 0.02, 0.02, 0.3]  # depth (last) all but free: the box-derived depth is off by
                        # ~12 % (~12 cm at LM-O's range), far beyond the default 3 cm; on 30 held-out synthetic

@@ -36,3 +36,11 @@ rgbd:                    # projective point-to-plane ICP
 scores:                  # verification
   full_magnitude: 0.05
   max_depth_gap: 0.02
+polish:                  # rgb: a last polish of each chosen pose on sharper edges (held-out synthetic LM-O: chosen
+  depth_search: 0.08     # AR_MSSD 0.312 -> 0.362); its depth scaled by the best-verified factor in 1 +- this (0 = off) ...
+  depth_step: 0.005
+  edge_sigma: 0.5
+  full_magnitude: 0.2
+  n_rounds: 4            # ... then this many rounds of the rgb refinement, narrower (0 = none)
+  search_radius: [6, 3]
+  robust_scale: [3.0, 1.5]

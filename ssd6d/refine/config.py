@@ -70,6 +70,41 @@ class VerifyConfig:
 
 
 @dataclass(frozen=True)
+class PolishConfig:
+    """A last polish of each detection's chosen pose (RGB mode), on the scene's edges at the sharper Gaussian
+    sigma ``edge_sigma`` (pixels), verified with magnitude counted fully from ``full_magnitude``. First its depth:
+    its translation is scaled along its ray by every factor in 1 +- depth_search, depth_step apart, to the one
+    that verifies best (0: off). Then ``n_rounds`` rounds of the RGB refinement (``refine.rgb``'s other settings)
+    with the narrower search_radius and robust_scale (first, last round); the refined pose is kept where it
+    verifies at least as well (0 rounds: none). The pool's search runs on edges smooth enough to rank 36 poses
+    against each other; once one is chosen, sharper edges place its outline, and so its depth, more closely.
+    Chosen on held-out synthetic LM-O scenes (the shipped checkpoint's stored pools, approx. AR_MSSD of the
+    chosen pose; cluttered / occluded sets): 0.312 / 0.344 without; depth +-8 % in 0.5 % steps at sigma 0.5,
+    full_magnitude 0.2: 0.348 / 0.378 (sigma 1.0: 0.326 / 0.374 at +-5 %, sigma 2.0: 0.311 / 0.367); then 4
+    rounds within (6, 3) px, robust scale (3, 1.5): 0.362 / 0.404 (3 rounds within (4, 2): 0.358 / 0.396), the
+    defaults. On the 20 real frames (measured after the choice) chosen 0.136 -> 0.165, BOP AR_MSSD 0.130 -> 0.165;
+    on the demo's held-out scenes BOP AR 59.5 -> 62.3."""
+
+    depth_search: float = 0.08
+    depth_step: float = 0.005
+    edge_sigma: float = 0.5
+    full_magnitude: float = 0.2
+    n_rounds: int = 4
+    search_radius: tuple[int, int] = (6, 3)
+    robust_scale: tuple[float, float] = (3.0, 1.5)
+
+    def __post_init__(self):
+        if not 0.0 <= self.depth_search < 1.0 or self.depth_step <= 0.0 or self.n_rounds < 0:
+            raise ValueError(f"refine.polish needs 0 <= depth_search < 1, depth_step > 0 and n_rounds >= 0, got {self}")
+        if self.edge_sigma <= 0.0 or self.full_magnitude <= 0.0:
+            raise ValueError(f"refine.polish needs edge_sigma > 0 and full_magnitude > 0, got {self}")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.depth_search) or self.n_rounds > 0
+
+
+@dataclass(frozen=True)
 class RefineConfig:
     """mode: none | rgb | rgbd. verify: rgb | rgbd | None (rgbd when there is depth). keep_input: also score
     the input poses and keep, per hypothesis, the refined pose only where it scores at least as well (a
@@ -88,7 +123,7 @@ class RefineConfig:
     preselect 12: 0.344, a third of the refinement). edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
     more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
-    rebuilt every time)."""
+    rebuilt every time). polish: ``PolishConfig``, a last polish of the chosen poses."""
 
     mode: str = "rgb"
     verify: str | None = None
@@ -105,6 +140,7 @@ class RefineConfig:
     rgb: RgbRefineConfig = field(default_factory=RgbRefineConfig)
     rgbd: RgbdRefineConfig = field(default_factory=RgbdRefineConfig)
     scores: VerifyConfig = field(default_factory=VerifyConfig)
+    polish: PolishConfig = field(default_factory=PolishConfig)
 
     def __post_init__(self):
         if self.mode not in REFINE_MODES:
@@ -134,7 +170,8 @@ class RefineConfig:
         return _build(cls, values)
 
 
-_NESTED = {"templates": TemplateConfig, "rgb": RgbRefineConfig, "rgbd": RgbdRefineConfig, "scores": VerifyConfig}
+_NESTED = {"templates": TemplateConfig, "rgb": RgbRefineConfig, "rgbd": RgbdRefineConfig, "scores": VerifyConfig,
+           "polish": PolishConfig}
 
 
 def _build(cls, values: dict[str, Any]):

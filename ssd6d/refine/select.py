@@ -8,12 +8,12 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; see ``hypothese
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
 
-from ssd6d.refine.config import RefineConfig
+from ssd6d.refine.config import RefineConfig, VerifyConfig
 from ssd6d.refine.contour import refine_rgb
 from ssd6d.refine.edges import image_edges
 from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_depth, check_image
@@ -99,7 +99,9 @@ def refine_and_select(
             undone).
         depth: (H, W) metres, required by mode or verify "rgbd".
         With ``config.depth_search`` each hypothesis refined by mode "rgb" then takes the depth (along its
-        ray) that verifies best (rgbd's ICP measures depth; mode "none" keeps the input poses as they are).
+        ray) that verifies best (rgbd's ICP measures depth; mode "none" keeps the input poses as they are), and
+        with ``config.polish`` each chosen one is polished on sharper edges (its score, which rescoring reads,
+        stays that of the pool's search).
     Returns:
         Selection. A hypothesis whose refinement failed keeps its input pose and flag and competes with
         its verification score like the others.
@@ -153,6 +155,10 @@ def refine_and_select(
     pool_score, pool_status = score.reshape(n, p), refined.status.reshape(n, p)
     index = pool_score.argmax(1)
     rows = torch.arange(n)
+    if config.polish.active and mode == "rgb" and n:
+        pool_R, pool_t = pool_R.clone(), pool_t.clone()
+        pool_R[rows, index], pool_t[rows, index] = polished(image, K, pool_R[rows, index], pool_t[rows, index],
+                                                            obj_ids, templates, config)
     return Selection(pool_R[rows, index], pool_t[rows, index], pool_score[rows, index], index,
                      pool_status[rows, index], pool_R, pool_t, pool_score, pool_status, kept)
 
@@ -172,3 +178,30 @@ def preselected(R: Tensor, t: Tensor, scores, config: RefineConfig) -> tuple[Ten
     kept = score.reshape(n, p).topk(config.preselect, dim=1).indices
     rows = torch.arange(n)[:, None]
     return R[rows, kept], flat_t.reshape(n, p, 3)[rows, kept], kept
+
+
+def polished(image: Tensor, K: Tensor, R: Tensor, t: Tensor, obj_ids: Sequence[int], templates: Templates,
+             config: RefineConfig) -> tuple[Tensor, Tensor]:
+    """Poses R (N, 3, 3), t (N, 3) polished as ``config.polish`` says (``PolishConfig``): the depth along each
+    ray that verifies best on sharper edges, then a narrower RGB refinement kept where it verifies as well."""
+    polish = config.polish
+    edges = image_edges(image, polish.edge_sigma)
+    verify = VerifyConfig(full_magnitude=polish.full_magnitude, max_depth_gap=config.scores.max_depth_gap)
+
+    def scores(R_: Tensor, t_: Tensor) -> Tensor:
+        return verify_rgb(image, K, R_, t_, [obj_id for obj_id in obj_ids for _ in range(len(R_) // len(R))],
+                          templates, verify, edges=edges)
+
+    if polish.depth_search:
+        factors = depth_factors(polish.depth_search, polish.depth_step).to(t)
+        scaled = t[:, None] * factors[None, :, None]  # (N, M, 3): every factor of every pose in one batch
+        score = scores(R[:, None].expand(*scaled.shape, 3).reshape(-1, 3, 3), scaled.reshape(-1, 3))
+        t = scaled[torch.arange(len(t)), score.view(len(t), -1).argmax(1)]
+    if polish.n_rounds:
+        rgb = replace(config.rgb, n_rounds=polish.n_rounds, search_radius=polish.search_radius,
+                      robust_scale=polish.robust_scale)
+        refined = refine_rgb(image, K, R, t, list(obj_ids), templates, rgb, edges=edges)
+        better = scores(refined.R, refined.t) >= scores(R, t)
+        R = torch.where(better[:, None, None], refined.R.to(R), R)
+        t = torch.where(better[:, None], refined.t.to(t), t)
+    return R, t

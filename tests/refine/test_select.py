@@ -7,9 +7,12 @@ import torch
 from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
+from ssd6d.refine.config import PolishConfig
 from ssd6d.refine.edges import image_edges
-from ssd6d.refine.select import best_verified_depth, depth_factors
+from ssd6d.refine.select import best_verified_depth, depth_factors, polished
 from ssd6d.refine.verify import verify_rgb
+
+NO_POLISH = PolishConfig(depth_search=0.0, n_rounds=0)
 
 
 def test_refine_and_select_keeps_a_good_hypothesis_per_detection(make_scene, refine_templates, eval_models):
@@ -80,7 +83,7 @@ def test_depth_search_follows_rgb_refinement_only(make_scene, refine_templates):
     R, t = perturb(rng, scene.R, scene.t, 3)
     t = t * 1.1
     pools = (torch.as_tensor(R)[None], torch.as_tensor(t)[None])
-    off, on = RefineConfig(mode="rgb", depth_search=0.0), RefineConfig(mode="rgb", depth_search=0.15)
+    off, on = (RefineConfig(mode="rgb", depth_search=d, polish=NO_POLISH) for d in (0.0, 0.15))
     plain, searched = (refine_and_select(scene.image, K, *pools, [9], refine_templates, c) for c in (off, on))
     assert (searched.pool_score >= plain.pool_score).all() and (searched.pool_score > plain.pool_score).any()
     torch.testing.assert_close(searched.pool_R, plain.pool_R)  # only depth moves, along each ray
@@ -128,3 +131,30 @@ def test_preselect_refines_only_the_best_verified_hypotheses_of_a_wide_pool(make
     assert whole.pool_R.shape == (1, 6, 3, 3) and whole.kept.tolist() == [list(range(6))]
     with pytest.raises(ValueError, match="preselect"):
         RefineConfig(preselect=-1)
+
+
+def test_the_polish_brings_the_chosen_pose_closer_and_moves_nothing_else(make_scene, refine_templates, eval_models):
+    """The true pose pushed 3 % and 6 % deeper and 5 % nearer: the polish's depth search (+-8 % in 0.5 % steps on
+    sharp edges) brings each within 1 % along its ray; in refine_and_select the polish (depth and 4 narrow rounds)
+    moves the chosen pose only, closer to the truth, and leaves its score (which rescoring reads) as it was."""
+    rng = np.random.default_rng(23)
+    scene = make_scene(rng, 9)
+    t = torch.as_tensor(scene.t, dtype=torch.float64) * torch.tensor([[1.03], [1.06], [0.95]], dtype=torch.float64)
+    R = torch.as_tensor(scene.R, dtype=torch.float64).expand(3, 3, 3)
+    depth_only = RefineConfig(mode="rgb", polish=PolishConfig(depth_search=0.08, n_rounds=0))
+    _, found_t = polished(scene.image, K, R, t, [9] * 3, refine_templates, depth_only)
+    found = found_t[:, 2] / scene.t[2]
+    assert ((found - 1).abs() <= 0.01).all(), found.tolist()
+    torch.testing.assert_close(found_t / found_t[:, 2:], t / t[:, 2:])
+    R0, t0 = perturb(rng, scene.R, scene.t, 3)
+    pools = (torch.as_tensor(R0)[None], torch.as_tensor(t0 * 1.04)[None])
+    plain, last = (refine_and_select(scene.image, K, *pools, [9], refine_templates, RefineConfig(mode="rgb", polish=p))
+                   for p in (NO_POLISH, PolishConfig()))
+    chosen = int(plain.index[0])
+    assert int(last.index[0]) == chosen and torch.equal(last.score, plain.score)
+    others = [k for k in range(3) if k != chosen]
+    torch.testing.assert_close(last.pool_t[0, others], plain.pool_t[0, others])
+    torch.testing.assert_close(last.pool_R[0, others], plain.pool_R[0, others])
+    torch.testing.assert_close((last.R, last.t), (last.pool_R[0, chosen][None], last.pool_t[0, chosen][None]))
+    points = eval_models[9].mesh.vertices
+    assert add(last.R, last.t, scene.R, scene.t, points) < add(plain.R, plain.t, scene.R, scene.t, points)
