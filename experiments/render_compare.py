@@ -29,7 +29,7 @@ from torch import Tensor, nn
 from torchvision.ops import roi_align
 
 from ssd6d.model.backbone import create_timm_model
-from ssd6d.model.box_pose import CROP_MARGIN, square_boxes
+from ssd6d.model.box_pose import CROP_MARGIN, rois, square_boxes
 
 CROP_SIZE = 64
 FEATURE_CHANNELS = 24 + 40  # EfficientNet-Lite0's stride-4 and stride-8 stages
@@ -56,8 +56,7 @@ def crop_intrinsics(K: Tensor, windows: Tensor, size: int) -> Tensor:
 def image_crops(image: Tensor, windows: Tensor, size: int = CROP_SIZE) -> Tensor:
     """(N, 3, size, size) crops of ``image`` (3, H, W) at ``windows`` (N, 4) xyxy (bilinear, zero outside)."""
     boxes = torch.as_tensor(windows, dtype=torch.float32)
-    rois = torch.cat([torch.zeros(len(boxes), 1), boxes], dim=1)
-    return roi_align(image[None].float(), rois, size, sampling_ratio=2, aligned=True)
+    return roi_align(image[None].float(), rois(torch.zeros(len(boxes)), boxes), size, sampling_ratio=2, aligned=True)
 
 
 @dataclass(frozen=True, eq=False)

@@ -176,5 +176,7 @@ def evaluate(samples_path, comparator_path, targets: int | None = None):
 
 if __name__ == "__main__":
     command, *args = sys.argv[1:]
-    {"collect": collect, "fit": fit, "evaluate": evaluate}[command](*args) if command != "evaluate" else evaluate(
-        args[0], args[1], int(args[2]) if len(args) > 2 else None)
+    if command == "evaluate":
+        evaluate(args[0], args[1], int(args[2]) if len(args) > 2 else None)
+    else:
+        {"collect": collect, "fit": fit}[command](*args)

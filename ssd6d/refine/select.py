@@ -184,23 +184,19 @@ def polished(image: Tensor, K: Tensor, R: Tensor, t: Tensor, obj_ids: Sequence[i
              config: RefineConfig) -> tuple[Tensor, Tensor]:
     """Poses R (N, 3, 3), t (N, 3) polished as ``config.polish`` says (``PolishConfig``): the depth along each
     ray that verifies best on sharper edges, then a narrower RGB refinement kept where it verifies as well."""
-    polish = config.polish
+    polish, obj_ids = config.polish, list(obj_ids)
     edges = image_edges(image, polish.edge_sigma)
     verify = VerifyConfig(full_magnitude=polish.full_magnitude, max_depth_gap=config.scores.max_depth_gap)
 
     def scores(R_: Tensor, t_: Tensor) -> Tensor:
-        return verify_rgb(image, K, R_, t_, [obj_id for obj_id in obj_ids for _ in range(len(R_) // len(R))],
-                          templates, verify, edges=edges)
+        return verify_rgb(image, K, R_, t_, obj_ids, templates, verify, edges=edges)
 
     if polish.depth_search:
-        factors = depth_factors(polish.depth_search, polish.depth_step).to(t)
-        scaled = t[:, None] * factors[None, :, None]  # (N, M, 3): every factor of every pose in one batch
-        score = scores(R[:, None].expand(*scaled.shape, 3).reshape(-1, 3, 3), scaled.reshape(-1, 3))
-        t = scaled[torch.arange(len(t)), score.view(len(t), -1).argmax(1)]
+        t, _ = best_verified_depth(R, t, scores(R, t), scores, depth_factors(polish.depth_search, polish.depth_step))
     if polish.n_rounds:
         rgb = replace(config.rgb, n_rounds=polish.n_rounds, search_radius=polish.search_radius,
                       robust_scale=polish.robust_scale)
-        refined = refine_rgb(image, K, R, t, list(obj_ids), templates, rgb, edges=edges)
+        refined = refine_rgb(image, K, R, t, obj_ids, templates, rgb, edges=edges)
         better = scores(refined.R, refined.t) >= scores(R, t)
         R = torch.where(better[:, None, None], refined.R.to(R), R)
         t = torch.where(better[:, None], refined.t.to(t), t)
