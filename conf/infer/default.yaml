@@ -11,6 +11,9 @@ top_views: 12            # each detection's pool: top views x top in-plane bins 
 top_inplanes: 3
 off_axis: true           # networks are trained on ray-relative labels; false only for old
                          # checkpoints trained on on-axis labels
+box_rounds: 1            # passes of a box pose head with a box correction, each on the box the one before
+                         # corrected (1: one pass, on the SSD heads' boxes); the views are the first pass's
+box_crops: 1             # crops of each box its head's outputs are averaged over (1: the box only)
 box_fit_iterations: 3    # rounds of the box -> translation fit
 z_ref: 0.5               # metres: the reference boxes' render distance (the paper's z_r)
 cache_dir: ${paths.cache_dir}  # reference tables (conf/paths/; null = no cache)

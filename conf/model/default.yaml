@@ -14,3 +14,5 @@ box_pose_crop: 96        # box_pose=crop: the crops' side in pixels
 box_pose_per_class: false  # box_pose: views and in-plane angles per class, chosen by the box's class (else shared)
 box_inplane_per_view: false  # box_pose: in-plane logits of each view (near the pole the in-plane label depends on the view)
 box_refine: false        # box_pose: the head also corrects each box, and the translation comes from the corrected one
+box_refine_frame: box    # box_refine: its deltas measured from the box (box) or from the crop's square (square,
+                         # box_pose=crop only: a crop does not show the box's shorter side; ssd6d.model.box_pose)

@@ -28,8 +28,12 @@ class DecoderConfig:
     refined ADD(-S) recall 0.21 -> 0.38 for the demo network, 0.08 -> 0.20 for the shipped LM-O one; without
     refinement the best pose is the same). off_axis: turn each pose from its viewing ray back to the camera
     frame (networks are trained on ray-relative labels; False only for old checkpoints trained on on-axis
-    labels). box_fit_iterations: rounds of the box -> translation fit (``ssd6d.infer.pool``). z_ref: metres
-    at which the reference boxes are rendered (the paper's 0.5 m).
+    labels). box_rounds: passes of a box pose head with a box correction (``ssd6d.model.box_pose``), each on
+    the box the one before corrected (1: one pass, on the SSD heads' boxes); the views are the first pass's.
+    box_crops: crops of each box the head's outputs are averaged over, the box itself and ones moved a little
+    (``ssd6d.model.box_pose.crop_offsets``; 1: the box only). box_fit_iterations: rounds of the box ->
+    translation fit (``ssd6d.infer.pool``). z_ref: metres at which the reference boxes are rendered (the paper's
+    0.5 m).
     cache_dir: where reference tables are cached (None: no cache).
     """
 
@@ -41,6 +45,8 @@ class DecoderConfig:
     top_views: int = 12
     top_inplanes: int = 3
     off_axis: bool = True
+    box_rounds: int = 1
+    box_crops: int = 1
     box_fit_iterations: int = 3
     z_ref: float = 0.5
     cache_dir: str | None = CACHE_DIR
@@ -52,8 +58,9 @@ class DecoderConfig:
             raise ValueError(f"need 0 < nms_iou <= 1 and top_k, pre_nms_top_k, top_views, top_inplanes >= 1, got {self}")
         if self.max_per_class is not None and self.max_per_class < 1:
             raise ValueError(f"need max_per_class >= 1 or None, got {self.max_per_class}")
-        if self.z_ref <= 0 or self.box_fit_iterations < 0:
-            raise ValueError(f"need z_ref > 0 metres and box_fit_iterations >= 0, got {self}")
+        if self.z_ref <= 0 or self.box_fit_iterations < 0 or min(self.box_rounds, self.box_crops) < 1:
+            raise ValueError(f"need z_ref > 0 metres, box_fit_iterations >= 0 and box_rounds, box_crops >= 1, "
+                             f"got {self}")
 
     @classmethod
     def of(cls, value: DecoderConfig | Mapping[str, Any] | None = None, **overrides) -> DecoderConfig:

@@ -34,7 +34,7 @@ from ssd6d.infer.detections import Detections
 from ssd6d.infer.pool import hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
 from ssd6d.infer.tiles import merge_tiles, tile_intrinsics, tile_windows
-from ssd6d.model.box_pose import BoxPose, apply_box_deltas
+from ssd6d.model.box_pose import BoxPose, apply_box_deltas, box_sizes, crop_offsets
 from ssd6d.model.ssd6d import SSD6D
 
 OUTPUT_KEYS = ("cls_logits", "view_logits", "inplane_logits", "box_offsets")
@@ -163,10 +163,15 @@ class OutputDecoder:
             view_logits = outputs["view_logits"][kept.image_idx, kept.prior_idx]
             inplane_logits = outputs["inplane_logits"][kept.image_idx, kept.prior_idx]
         else:
-            view_logits, inplane_logits, deltas = pose_logits(kept)
-            if deltas is not None:
+            offsets = crop_offsets(self.config.box_crops)
+            for round_ in range(self.config.box_rounds):
+                views, inplanes, corrected = averaged_box_pose(pose_logits, kept, offsets)
+                if round_ == 0:  # the views of the crop the head was trained on: a detector's box, jittered
+                    view_logits, inplane_logits = views, inplanes
+                if corrected is None:
+                    break
                 # clipped to the input, as the training boxes were
-                kept = kept._replace(boxes=apply_box_deltas(kept.boxes, deltas).clamp(0, self.input_size))
+                kept = kept._replace(boxes=corrected.clamp(0, self.input_size))
         width, height = image_size
         scale = kept.boxes.new_tensor([width, height, width, height]) / self.input_size
         boxes = kept.boxes * scale
@@ -192,6 +197,21 @@ class OutputDecoder:
         counts = torch.bincount(kept.image_idx, minlength=B).tolist()  # kept is sorted by image
         parts = [t.split(counts) for t in (boxes, obj_ids, kept.scores, pool.R, pool.t, pool.scores, best)]
         return [Detections(*fields) for fields in zip(*parts)]
+
+
+def averaged_box_pose(pose_logits: Callable[[BoxDetections], BoxPose], kept: BoxDetections,
+                      offsets: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+    """A box pose head's outputs for ``kept``, averaged over crops of each box moved by ``offsets`` (n, 4)
+    (``crop_offsets``; one batch): view (N, V) and in-plane log-probabilities (the mean of each crop's), and
+    the corrected boxes (N, 4) (the mean of each crop's correction; None without ``box_deltas``)."""
+    n, N = len(offsets), len(kept.boxes)
+    boxes = (kept.boxes + offsets[:, None].to(kept.boxes) * box_sizes(kept.boxes)).flatten(0, 1)
+    pose = pose_logits(BoxDetections(*(t.repeat(n) for t in kept[:4]), boxes))
+    views = pose.view_logits.log_softmax(-1).unflatten(0, (n, N)).mean(0)
+    inplanes = pose.inplane_logits.log_softmax(-1).unflatten(0, (n, N)).mean(0)
+    if pose.box_deltas is None:
+        return views, inplanes, None
+    return views, inplanes, apply_box_deltas(boxes, pose.box_deltas).unflatten(0, (n, N)).mean(0)
 
 
 class HypothesisDetector:

@@ -18,6 +18,13 @@ depth comes from the box, and the SSD heads' boxes put it 7-11 % off): ``box_del
 move in units of ``DELTA_UNIT`` x the box's width or height (``box_deltas``, ``apply_box_deltas``). It sees
 the object at ``crop_size`` pixels, where the SSD heads regress from one cell of a coarse map.
 
+Which box the corner deltas are measured from (``refine_frame``): ``"box"``, the given box itself (``box_deltas``
+in units of its width and height), or ``"square"``, the square the crop is cut from (before its margin). A crop
+shows the square, not the box: the given box's shorter side is nowhere in it, so deltas from the box are
+ill-posed along that side (a head trained so barely learns them: its training fit loss fell only from 0.68 to
+0.50, where predicting zero gives 0.67). From the square, where the object's box lies is in the crop itself.
+``SSD6D.box_pose_logits`` gives the deltas from the given boxes either way.
+
 With ``inplane_per_view`` the in-plane logits are those of each view, (N, V, R): the in-plane label is the turn
 left after the pose's view is snapped to its nearest label view, and near the pole, where "up" turns fast with
 the view's azimuth, that turn depends on which view it was snapped to (the label view's in-plane bin agrees with
@@ -42,6 +49,7 @@ from torch import Tensor, nn
 from torchvision.ops import roi_align
 
 SOURCES = ("crop", "roi")
+REFINE_FRAMES = ("box", "square")
 NUM_MAPS = 3        # the backbone's maps used: its three finest (stride 8, 16, 32 for the timm backbones)
 ROI_SIZE = 6        # RoIAlign samples per side
 CROP_MARGIN = 1.15  # a crop's side over the box's longer side: the whole outline, with some context
@@ -121,14 +129,19 @@ class BoxPoseHead(nn.Module):
         refine_box: also regress each box's corners towards the object's box (shared by all classes).
         inplane_per_view: in-plane logits of each view (module docstring).
         width: the convolutions' channels.
+        refine_frame: the box the corner deltas are measured from, ``"box"`` or ``"square"`` (module docstring).
     """
 
     def __init__(self, in_channels: Sequence[int], num_classes: int, num_views: int, num_inplanes: int,
                  source: str = "crop", crop_size: int = 96, per_class: bool = False, refine_box: bool = False,
-                 inplane_per_view: bool = False, width: int = 128):
+                 inplane_per_view: bool = False, width: int = 128, refine_frame: str = "box"):
         super().__init__()
         if source not in SOURCES:
             raise ValueError(f"box_pose source must be one of {SOURCES}, got {source!r}")
+        if refine_frame not in REFINE_FRAMES or (refine_frame == "square" and source != "crop"):
+            raise ValueError(f"refine_frame must be one of {REFINE_FRAMES} ('square' with source 'crop'), "
+                             f"got {refine_frame!r} with source {source!r}")
+        self.refine_frame = refine_frame
         if len(in_channels) < NUM_MAPS:
             raise ValueError(f"the box pose head needs {NUM_MAPS} backbone maps, got {len(in_channels)}")
         self.source, self.crop_size = source, int(crop_size)
@@ -149,6 +162,10 @@ class BoxPoseHead(nn.Module):
             nn.init.zeros_(self.inplane_per_view.weight)
             nn.init.zeros_(self.inplane_per_view.bias)
         self.box = nn.Linear(256, 4) if refine_box else None
+
+    def reference_boxes(self, boxes: Tensor) -> Tensor:
+        """(N, 4) given boxes -> the boxes the head's corner deltas are measured from (``refine_frame``)."""
+        return square_boxes(boxes, 1.0) if self.refine_frame == "square" else boxes
 
     def forward(self, images: Tensor, maps: Sequence[Tensor] | None, image_idx: Tensor, boxes: Tensor, labels: Tensor,
                 backbone: Callable[[Tensor], Sequence[Tensor]]) -> BoxPose:
@@ -180,6 +197,16 @@ class BoxPoseHead(nn.Module):
             per_view = self.inplane_per_view(h).view(len(h), self.num_sets, self.num_views, self.num_inplanes)
             inplanes = inplanes[:, None] + per_view[rows, sets]
         return BoxPose(views, inplanes, None if self.box is None else self.box(h))
+
+
+def crop_offsets(n: int, amount: float = TRAINING_JITTER / 2) -> Tensor:
+    """(n, 4) fixed corner offsets in units of a box's width or height: none for the first, the others spread
+    within +-``amount`` (a scrambled Sobol sequence of a fixed seed), so each box is also seen shifted and scaled
+    a little, as the head was trained (test-time averaging of its outputs over those crops)."""
+    if n <= 1:
+        return torch.zeros(n, 4)
+    points = torch.quasirandom.SobolEngine(4, scramble=True, seed=0).draw(n - 1)
+    return torch.cat([torch.zeros(1, 4), (points * 2 - 1) * amount])
 
 
 def jitter_boxes(boxes: Tensor, generator: torch.Generator | None = None, amount: float = 0.1) -> Tensor:

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from ssd6d.model.backbone import BACKBONES, FreezableBackbone, build_backbone
-from ssd6d.model.box_pose import NUM_MAPS, BoxPose, BoxPoseHead, flat_boxes
+from ssd6d.model.box_pose import NUM_MAPS, BoxPose, BoxPoseHead, apply_box_deltas, box_deltas, flat_boxes
 from ssd6d.model.heads import PredictionHeads
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, boxes_per_location, default_boxes, linear_scales
 
@@ -38,7 +38,7 @@ class SSD6D(nn.Module):
     ``box_pose``: None (the paper's: views from the SSD heads), ``"crop"`` or ``"roi"`` (``BoxPoseHead``, with
     crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``, in-plane logits of each view
     with ``box_inplane_per_view``, and with ``box_refine`` a correction of each box that the translation then
-    comes from).
+    comes from, its deltas measured from the box or the crop's square, ``box_refine_frame``).
     """
 
     def __init__(
@@ -55,6 +55,7 @@ class SSD6D(nn.Module):
         box_pose_per_class: bool = False,
         box_refine: bool = False,
         box_inplane_per_view: bool = False,
+        box_refine_frame: str = "box",
     ):
         super().__init__()
         if (box_refine or box_inplane_per_view) and box_pose is None:
@@ -84,7 +85,8 @@ class SSD6D(nn.Module):
         )
         self.box_pose = (None if box_pose is None else
                          BoxPoseHead(backbone.out_channels, num_classes, num_views, num_inplanes, box_pose,
-                                     box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view))
+                                     box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view,
+                                     refine_frame=box_refine_frame))
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
         self._priors: dict[int, torch.Tensor] = {}
@@ -143,12 +145,17 @@ class SSD6D(nn.Module):
     def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor, boxes: torch.Tensor,
                         labels: torch.Tensor) -> BoxPose:
         """View (N, V) and in-plane (N, R; per view (N, V, R)) logits (and with ``box_refine`` corner deltas
-        (N, 4)) of boxes (N, 4) xyxy in images[image_idx] (the network input that gave ``outputs``) of 0-based
-        classes ``labels`` (N,), from the box pose head."""
+        (N, 4), measured from the given boxes whatever the head's ``refine_frame``) of boxes (N, 4) xyxy in
+        images[image_idx] (the network input that gave ``outputs``) of 0-based classes ``labels`` (N,), from the box
+        pose head."""
         if self.box_pose is None:
             raise ValueError("this network has no box pose head (box_pose=None): its views come from the SSD heads")
-        return self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes, labels,
+        pose = self.box_pose(images, outputs.get("pose_maps"), image_idx, boxes, labels,
                              lambda crops: self.backbone_maps(crops, NUM_MAPS))
+        if pose.box_deltas is None or self.box_pose.refine_frame == "box":
+            return pose
+        corrected = apply_box_deltas(self.box_pose.reference_boxes(boxes), pose.box_deltas)
+        return pose._replace(box_deltas=box_deltas(boxes, corrected))
 
 
 def build_ssd6d(
@@ -168,13 +175,14 @@ def build_ssd6d(
     box_pose_per_class: bool = False,
     box_refine: bool = False,
     box_inplane_per_view: bool = False,
+    box_refine_frame: str = "box",
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
-    ``box_pose_per_class``, ``box_refine`` and ``box_inplane_per_view`` as in ``SSD6D``. Raises ValueError for an
+    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view`` and ``box_refine_frame`` as in ``SSD6D``. Raises ValueError for an
     input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
@@ -184,4 +192,4 @@ def build_ssd6d(
     )
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
-                 box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view)
+                 box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view, box_refine_frame)

@@ -7,7 +7,7 @@ with the training step. Shapes: images (B, 3, S, S) float RGB in [0, 1]; ground 
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
@@ -31,17 +31,23 @@ class TrainingBatch(NamedTuple):
         return TrainingBatch(self.images.to(device, non_blocking=True), self.ground_truth, targets)
 
 
-def instance_pose_targets(ground_truth: list[dict], device: torch.device | str, jitter: float = 0.0
+def instance_pose_targets(ground_truth: list[dict], device: torch.device | str, jitter: float = 0.0,
+                          reference: Callable[[torch.Tensor], torch.Tensor] | None = None,
                           ) -> tuple[list[torch.Tensor], list[torch.Tensor], tuple[torch.Tensor, ...]]:
     """The instances of a batch for a box pose head (``ssd6d.model.box_pose``): their boxes, one (n_i, 4) tensor
     per image on ``device`` (corners moved by up to ``jitter`` of the box size, ``jitter_boxes``: a detector's
     boxes), their 0-based classes, one (n_i,) tensor per image, and their (views (N,), inplanes (N,),
-    box deltas (N, 4): from each given box to the instance's, ``box_deltas``) labels, images in order."""
+    box deltas (N, 4): from each given box, or from ``reference`` of it (the head's ``reference_boxes``), to the
+    instance's, ``box_deltas``) labels, images in order."""
     truth = [g["boxes"].float() for g in ground_truth]
     boxes = [jitter_boxes(b, amount=jitter) for b in truth] if jitter > 0 else truth
     classes = [(g["labels"] - 1).to(device) for g in ground_truth]
     labels = tuple(torch.cat([g[key] for g in ground_truth]).to(device) for key in ("views", "inplanes"))
-    deltas = box_deltas(torch.cat(boxes), torch.cat(truth)).to(device) if truth else torch.zeros(0, 4, device=device)
+    if truth:
+        given = torch.cat(boxes)
+        deltas = box_deltas(given if reference is None else reference(given), torch.cat(truth)).to(device)
+    else:
+        deltas = torch.zeros(0, 4, device=device)
     return [b.to(device) for b in boxes], classes, (*labels, deltas)
 
 

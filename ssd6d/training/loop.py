@@ -218,11 +218,12 @@ class Trainer:
         batch = batch.to(self.context.device)
         with torch.no_grad():
             images = self.augment(batch.images)
-        if getattr(unwrap_model(self.model), "box_pose", None) is None:
+        box_pose = getattr(unwrap_model(self.model), "box_pose", None)
+        if box_pose is None:
             losses = self.loss_fn(self.model(images), batch.targets)
         else:  # the box pose head learns from the instances' boxes, moved as a detector's would be
             boxes, classes, box_targets = instance_pose_targets(batch.ground_truth, self.context.device,
-                                                                TRAINING_JITTER)
+                                                                TRAINING_JITTER, box_pose.reference_boxes)
             losses = self.loss_fn(self.model(images, boxes, classes), batch.targets, box_targets)
         names = [name for name in losses if name != "num_pos"]
         values = average_across_ranks(torch.stack([losses[n].detach().float() for n in names]), self.context)

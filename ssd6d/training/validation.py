@@ -107,7 +107,8 @@ def validate(
         if box_pose is None:
             outputs, box_targets = model(batch.images), None
         else:
-            boxes, classes, box_targets = instance_pose_targets(batch.ground_truth, device)
+            boxes, classes, box_targets = instance_pose_targets(batch.ground_truth, device,
+                                                                reference=box_pose.reference_boxes)
             outputs = model(batch.images, boxes, classes)
             inplane = marginal_inplane_logits(outputs["box_view_logits"], outputs["box_inplane_logits"])
             for name, logits, labels in zip(("box_view", "box_inplane"), (outputs["box_view_logits"], inplane),

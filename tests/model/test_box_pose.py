@@ -150,7 +150,8 @@ def test_the_head_round_trips_through_a_checkpoint(tmp_path, per_view):
     from ssd6d.model.checkpoint import load_checkpoint, save_checkpoint
 
     config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
-              "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "box_inplane_per_view": per_view}
+              "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "box_inplane_per_view": per_view,
+              "box_refine": True, "box_refine_frame": "square" if per_view else "box"}
     meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
             "inplane_step_deg": 15.0, "image_size": S, "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S,
             "height": S, "dataset_root": "/toy"}
@@ -166,6 +167,8 @@ def test_the_head_round_trips_through_a_checkpoint(tmp_path, per_view):
     assert torch.allclose(restored["box_inplane_logits"], saved["box_inplane_logits"], atol=1e-6)
     assert saved["box_inplane_logits"].shape == ((1, 25, 5) if per_view else (1, 5))
     assert loaded.box_pose.source == "crop" and loaded.box_pose.crop_size == 64
+    assert loaded.box_pose.refine_frame == config["box_refine_frame"]
+    assert torch.allclose(restored["box_deltas"], saved["box_deltas"], atol=1e-6)
 
 
 def test_box_deltas_are_in_units_of_the_jitter_and_undone_by_applying_them():
@@ -204,34 +207,107 @@ def test_a_refining_head_gives_deltas_and_the_loss_weighs_them_with_alpha():
 
 def test_the_detector_takes_the_translation_from_the_refined_box(tmp_path):
     """A head that shrinks every box by 0.1 of its size per side: the detections' boxes are the shrunk ones, and
-    their depth grows by the inverse of the shrink, as the box -> translation step says."""
+    their depth grows by the inverse of the shrink, as the box -> translation step says; with two rounds the box
+    shrinks twice, and the views stay those of the first round's crop."""
     views, inplanes = view_sphere(1), inplane_angles(-30, 30, 15)
     models = {3: object_model_from_mesh(3, trimesh.creation.box(extents=(0.1, 0.06, 0.04))),
               7: object_model_from_mesh(7, trimesh.creation.box(extents=(0.08, 0.05, 0.03)))}
     model = small_model("roi")
     K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
-    config = DecoderConfig(score_threshold=0.0, top_k=4, top_views=1, top_inplanes=1, off_axis=False,
-                           box_fit_iterations=0, cache_dir=str(tmp_path))
     image = torch.rand(1, 3, 480, 640)
 
-    def detections(deltas):
-        def pose(images, outputs, image_idx, boxes, labels):  # a box head sure of (view 11, in-plane 2)
-            v = F.one_hot(torch.full((len(boxes),), 11), 25).float() * 50
+    def detections(deltas, rounds=1):
+        calls = []
+
+        def pose(images, outputs, image_idx, boxes, labels):  # sure of (view 11, in-plane 2), then of view 5
+            v = F.one_hot(torch.full((len(boxes),), 5 if calls else 11), 25).float() * 50
             r = F.one_hot(torch.full((len(boxes),), 2), 5).float() * 50
+            calls.append(len(boxes))
             return BoxPose(v, r, None if deltas is None else deltas.expand(len(boxes), 4))
 
         model.box_pose_logits = pose
-        return HypothesisDetector(model, [3, 7], models, views, inplanes, config, K_default=K,
-                                  image_size=S).detect(image)[0]
+        config = DecoderConfig(score_threshold=0.0, top_k=4, top_views=1, top_inplanes=1, off_axis=False,
+                               box_fit_iterations=0, cache_dir=str(tmp_path), box_rounds=rounds)
+        found = HypothesisDetector(model, [3, 7], models, views, inplanes, config, K_default=K,
+                                   image_size=S).detect(image)[0]
+        return found, len(calls)
 
-    plain, refined = detections(None), detections(torch.tensor([1.0, 1.0, -1.0, -1.0]))
+    shrink = torch.tensor([1.0, 1.0, -1.0, -1.0])
+    (plain, _), (refined, _), (twice, calls) = detections(None), detections(shrink), detections(shrink, rounds=2)
     size = (plain.boxes[:, 2:] - plain.boxes[:, :2]).repeat(1, 2)
     inside = (plain.boxes > 0).all(1) & (plain.boxes[:, 2] < 640) & (plain.boxes[:, 3] < 480)  # not clipped
     assert inside.any()
-    expected = plain.boxes + torch.tensor([1.0, 1.0, -1.0, -1.0]) * 0.1 * size
+    expected = plain.boxes + shrink * 0.1 * size
     assert torch.allclose(refined.boxes[inside], expected[inside], atol=1e-3)
     depth_ratio = refined.pool_t[inside, 0, 2] / plain.pool_t[inside, 0, 2]
     assert torch.allclose(depth_ratio, torch.full_like(depth_ratio, 1 / 0.8), rtol=1e-3)
+    assert calls == 2 * (len(twice.boxes) > 0)  # one pass per round (the tile's detections in one batch)
+    expected_twice = expected + shrink * 0.1 * (expected[:, 2:] - expected[:, :2]).repeat(1, 2)
+    assert torch.allclose(twice.boxes[inside], expected_twice[inside], atol=1e-3)
+    assert torch.allclose(twice.pool_R, plain.pool_R)  # the first round's view 11, not the second's view 5
+
+
+def test_box_outputs_averaged_over_moved_crops():
+    """``averaged_box_pose``: every crop of a box (the box itself first, then moved within the offsets) in one
+    batch; the view log-probabilities are the crops' mean and the corrected box the mean of the crops' boxes."""
+    from ssd6d.infer.decode import BoxDetections
+    from ssd6d.infer.detector import averaged_box_pose
+    from ssd6d.model.box_pose import crop_offsets
+
+    offsets = crop_offsets(5)
+    assert offsets.shape == (5, 4) and (offsets[0] == 0).all() and (offsets[1:] != 0).all()
+    assert offsets.abs().max() <= 0.05 and torch.equal(offsets, crop_offsets(5))  # small, and fixed
+    assert crop_offsets(1).shape == (1, 4) and (crop_offsets(1) == 0).all()
+    boxes = torch.tensor([[10.0, 20.0, 50.0, 40.0], [60.0, 10.0, 90.0, 70.0]])
+    kept = BoxDetections(torch.tensor([0, 1]), torch.tensor([3, 4]), torch.tensor([0, 1]), torch.ones(2), boxes)
+    target = torch.tensor([[12.0, 18.0, 52.0, 44.0], [58.0, 12.0, 92.0, 66.0]])
+    seen = []
+
+    def pose(batch):  # each crop corrected to the target plus a crop-dependent error; views differ by crop
+        seen.append(batch)
+        n = len(batch.boxes) // 2
+        error = torch.arange(n, dtype=torch.float).repeat_interleave(2)[:, None] - (n - 1) / 2  # zero mean
+        views = torch.randn(len(batch.boxes), 7, generator=torch.Generator().manual_seed(0))
+        return BoxPose(views, torch.zeros(len(batch.boxes), 3), box_deltas(batch.boxes, target.repeat(n, 1) + error))
+
+    views, inplanes, corrected = averaged_box_pose(pose, kept, offsets)
+    (batch,) = seen
+    assert torch.equal(batch.boxes[:2], boxes) and torch.equal(batch.image_idx, torch.tensor([0, 1]).repeat(5))
+    sizes = (boxes[:, 2:] - boxes[:, :2]).repeat(1, 2)
+    assert torch.allclose(batch.boxes[2:4], boxes + offsets[1] * sizes)
+    assert torch.allclose(corrected, target, atol=1e-4)
+    crops = torch.randn(10, 7, generator=torch.Generator().manual_seed(0)).log_softmax(-1).view(5, 2, 7)
+    assert torch.allclose(views, crops.mean(0), atol=1e-6) and inplanes.shape == (2, 3)
+
+
+def test_a_square_frame_head_learns_and_answers_its_box_from_the_crop_square():
+    """With ``box_refine_frame="square"`` the training targets lead the crop's square (not the box, whose
+    shorter side the crop does not show) to the truth, and ``box_pose_logits`` turns the head's deltas back into
+    deltas from the given boxes."""
+    from ssd6d.training.batches import instance_pose_targets
+
+    torch.manual_seed(0)
+    model = SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="crop",
+                  box_pose_crop=64, box_refine=True, box_refine_frame="square").eval()
+    gt = two_instances()
+    boxes, classes, box_targets = instance_pose_targets(gt, "cpu", 0.1, model.box_pose.reference_boxes)
+    truth = torch.cat([g["boxes"] for g in gt])
+    squares = square_boxes(torch.cat(boxes), 1.0)
+    assert torch.allclose(model.box_pose.reference_boxes(torch.cat(boxes)), squares)
+    assert torch.allclose(apply_box_deltas(squares, box_targets[2]), truth, atol=1e-4)
+    constant = torch.tensor([1.0, -2.0, 0.5, 3.0])
+    with torch.no_grad():
+        model.box_pose.box.weight.zero_()
+        model.box_pose.box.bias.copy_(constant)
+        images = torch.rand(2, 3, S, S)
+        given = torch.tensor([[10.0, 20.0, 60.0, 40.0]])
+        pose = model.box_pose_logits(images, model(images), torch.tensor([0]), given, torch.tensor([1]))
+    assert torch.allclose(apply_box_deltas(given, pose.box_deltas),
+                          apply_box_deltas(square_boxes(given, 1.0), constant[None]), atol=1e-4)
+    assert not torch.allclose(pose.box_deltas, constant[None])  # measured from the box, not the square
+    with pytest.raises(ValueError, match="refine_frame"):
+        SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="roi",
+              box_refine=True, box_refine_frame="square")
 
 
 def per_view_model() -> SSD6D:
