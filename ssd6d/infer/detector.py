@@ -170,8 +170,11 @@ class OutputDecoder:
                     view_logits, inplane_logits = views, inplanes
                 if corrected is None:
                     break
-                # clipped to the input, as the training boxes were
-                kept = kept._replace(boxes=corrected.clamp(0, self.input_size))
+                # clipped to the input, as the training boxes were; a box corrected to nothing (at the input's
+                # border, or a head's wild guess) stays as it was
+                corrected = corrected.clamp(0, self.input_size)
+                valid = (corrected[:, 2:] - corrected[:, :2] >= 1).all(dim=1, keepdim=True)
+                kept = kept._replace(boxes=torch.where(valid, corrected, kept.boxes))
         width, height = image_size
         scale = kept.boxes.new_tensor([width, height, width, height]) / self.input_size
         boxes = kept.boxes * scale

@@ -208,7 +208,7 @@ def test_a_refining_head_gives_deltas_and_the_loss_weighs_them_with_alpha():
 def test_the_detector_takes_the_translation_from_the_refined_box(tmp_path):
     """A head that shrinks every box by 0.1 of its size per side: the detections' boxes are the shrunk ones, and
     their depth grows by the inverse of the shrink, as the box -> translation step says; with two rounds the box
-    shrinks twice, and the views stay those of the first round's crop."""
+    shrinks twice, and the views stay those of the first round's crop; a correction to no box keeps the box."""
     views, inplanes = view_sphere(1), inplane_angles(-30, 30, 15)
     models = {3: object_model_from_mesh(3, trimesh.creation.box(extents=(0.1, 0.06, 0.04))),
               7: object_model_from_mesh(7, trimesh.creation.box(extents=(0.08, 0.05, 0.03)))}
@@ -245,6 +245,8 @@ def test_the_detector_takes_the_translation_from_the_refined_box(tmp_path):
     expected_twice = expected + shrink * 0.1 * (expected[:, 2:] - expected[:, :2]).repeat(1, 2)
     assert torch.allclose(twice.boxes[inside], expected_twice[inside], atol=1e-3)
     assert torch.allclose(twice.pool_R, plain.pool_R)  # the first round's view 11, not the second's view 5
+    inverted, _ = detections(shrink * 10)  # each corner past the opposite one: no box; the box stays
+    assert torch.allclose(inverted.boxes, plain.boxes)
 
 
 def test_box_outputs_averaged_over_moved_crops():
