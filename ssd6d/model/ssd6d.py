@@ -182,8 +182,8 @@ def build_ssd6d(
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
-    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view`` and ``box_refine_frame`` as in ``SSD6D``. Raises ValueError for an
-    input too small for the backbone."""
+    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view`` and ``box_refine_frame`` as in ``SSD6D``.
+    Raises ValueError for an input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
     kwargs = {} if backbone == "inception_v4" else {"default_image_size": image_size}

@@ -279,7 +279,8 @@ def test_box_outputs_averaged_over_moved_crops():
     assert torch.allclose(batch.boxes[2:4], boxes + offsets[1] * sizes)
     assert torch.allclose(corrected, target, atol=1e-4)
     crops = torch.randn(10, 7, generator=torch.Generator().manual_seed(0)).log_softmax(-1).view(5, 2, 7)
-    assert torch.allclose(views, crops.mean(0), atol=1e-6) and inplanes.shape == (2, 3)
+    assert torch.allclose(views, crops.mean(0), atol=1e-6)
+    assert torch.allclose(inplanes, torch.full((2, 3), -math.log(3)))  # equal logits: uniform in every crop
 
 
 def test_a_square_frame_head_learns_and_answers_its_box_from_the_crop_square():
