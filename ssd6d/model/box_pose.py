@@ -25,6 +25,13 @@ ill-posed along that side (a head trained so barely learns them: its training fi
 0.50, where predicting zero gives 0.67). From the square, where the object's box lies is in the crop itself.
 ``SSD6D.box_pose_logits`` gives the deltas from the given boxes either way.
 
+What the corner deltas are regressed from (``refine_features``): ``"shared"``, the view trunk's features (the
+three maps sampled 6 x 6 through one stride-2 convolution: a cell is a sixth of the crop, where a corner must move
+by a fortieth), or ``"fine"`` (``source="crop"`` only), a branch of its own: the stride-8 and stride-16 maps sampled
+``FINE_SIZE`` x ``FINE_SIZE`` (the stride-8 map of a 96 px crop at its own resolution), with the given box drawn in
+as a channel (each sample's share inside it, ``box_mask``), and its corners in the crop (``boxes_in_crops``)
+given to the last layer, so the head sees where the box's edges lie against the object's.
+
 With ``inplane_per_view`` the in-plane logits are those of each view, (N, V, R): the in-plane label is the turn
 left after the pose's view is snapped to its nearest label view, and near the pole, where "up" turns fast with
 the view's azimuth, that turn depends on which view it was snapped to (the label view's in-plane bin agrees with
@@ -50,8 +57,10 @@ from torchvision.ops import roi_align
 
 SOURCES = ("crop", "roi")
 REFINE_FRAMES = ("box", "square")
+REFINE_FEATURES = ("shared", "fine")
 NUM_MAPS = 3        # the backbone's maps used: its three finest (stride 8, 16, 32 for the timm backbones)
 ROI_SIZE = 6        # RoIAlign samples per side
+FINE_SIZE = 12      # RoIAlign samples per side of the box correction's own branch (refine_features="fine")
 CROP_MARGIN = 1.15  # a crop's side over the box's longer side: the whole outline, with some context
 TRAINING_JITTER = 0.1  # training boxes' corners move by up to this share of the box: a detector's boxes
 DELTA_UNIT = TRAINING_JITTER  # box deltas in units of the training jitter: targets of order 1 for smooth L1
@@ -105,6 +114,25 @@ def square_boxes(boxes: Tensor, margin: float = CROP_MARGIN) -> Tensor:
     return torch.cat([centre - half, centre + half], dim=1)
 
 
+def boxes_in_crops(boxes: Tensor, margin: float = CROP_MARGIN) -> Tensor:
+    """(N, 4) xyxy -> each box's corners in its crop (``square_boxes``), in [0, 1] of the crop's side."""
+    squares = square_boxes(boxes, margin)
+    side = squares[:, 2:3] - squares[:, 0:1]
+    return (boxes - squares[:, :2].repeat(1, 2)) / side
+
+
+def box_mask(boxes: Tensor, size: int) -> Tensor:
+    """(N, 4) xyxy in [0, 1] -> (N, 1, size, size): the share of each cell of a size x size grid on the unit
+    square that lies inside the box (its edges to a fraction of a cell)."""
+    edges = torch.arange(size + 1, device=boxes.device, dtype=boxes.dtype) / size
+    lo, hi = edges[:-1], edges[1:]
+
+    def covered(a: Tensor, b: Tensor) -> Tensor:  # (N,) intervals -> (N, size) each cell's covered share
+        return ((torch.minimum(b[:, None], hi) - torch.maximum(a[:, None], lo)).clamp(min=0) * size).clamp(max=1)
+
+    return (covered(boxes[:, 1], boxes[:, 3])[:, :, None] * covered(boxes[:, 0], boxes[:, 2])[:, None, :])[:, None]
+
+
 def rois(image_idx: Tensor, boxes: Tensor) -> Tensor:
     """(N, 5) RoIAlign boxes: image index, then xyxy."""
     return torch.cat([image_idx.to(boxes)[:, None], boxes], dim=1)
@@ -130,18 +158,23 @@ class BoxPoseHead(nn.Module):
         inplane_per_view: in-plane logits of each view (module docstring).
         width: the convolutions' channels.
         refine_frame: the box the corner deltas are measured from, ``"box"`` or ``"square"`` (module docstring).
+        refine_features: what the corner deltas are regressed from, ``"shared"`` or ``"fine"`` (module docstring).
     """
 
     def __init__(self, in_channels: Sequence[int], num_classes: int, num_views: int, num_inplanes: int,
                  source: str = "crop", crop_size: int = 96, per_class: bool = False, refine_box: bool = False,
-                 inplane_per_view: bool = False, width: int = 128, refine_frame: str = "box"):
+                 inplane_per_view: bool = False, width: int = 128, refine_frame: str = "box",
+                 refine_features: str = "shared"):
         super().__init__()
         if source not in SOURCES:
             raise ValueError(f"box_pose source must be one of {SOURCES}, got {source!r}")
         if refine_frame not in REFINE_FRAMES or (refine_frame == "square" and source != "crop"):
             raise ValueError(f"refine_frame must be one of {REFINE_FRAMES} ('square' with source 'crop'), "
                              f"got {refine_frame!r} with source {source!r}")
-        self.refine_frame = refine_frame
+        if refine_features not in REFINE_FEATURES or (refine_features == "fine" and source != "crop"):
+            raise ValueError(f"refine_features must be one of {REFINE_FEATURES} ('fine' with source 'crop'), "
+                             f"got {refine_features!r} with source {source!r}")
+        self.refine_frame, self.refine_features = refine_frame, refine_features
         if len(in_channels) < NUM_MAPS:
             raise ValueError(f"the box pose head needs {NUM_MAPS} backbone maps, got {len(in_channels)}")
         self.source, self.crop_size = source, int(crop_size)
@@ -161,7 +194,21 @@ class BoxPoseHead(nn.Module):
             self.inplane_per_view = nn.Linear(256, self.num_sets * num_views * num_inplanes)
             nn.init.zeros_(self.inplane_per_view.weight)
             nn.init.zeros_(self.inplane_per_view.bias)
-        self.box = nn.Linear(256, 4) if refine_box else None
+        self.box = self.box_features = None
+        if refine_box and refine_features == "fine":
+            self.box_features = nn.Sequential(
+                nn.Conv2d(sum(in_channels[:2]) + 1, width, 3, padding=1, bias=False), nn.BatchNorm2d(width),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(width, width, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(width),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(width, width, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(width),
+                nn.ReLU(inplace=True),
+                nn.Flatten(),
+                nn.Linear(width * ((FINE_SIZE + 3) // 4) ** 2, 256), nn.ReLU(inplace=True),
+            )
+            self.box = nn.Linear(256 + 4, 4)
+        elif refine_box:
+            self.box = nn.Linear(256, 4)
 
     def reference_boxes(self, boxes: Tensor) -> Tensor:
         """(N, 4) given boxes -> the boxes the head's corner deltas are measured from (``refine_frame``)."""
@@ -196,7 +243,18 @@ class BoxPoseHead(nn.Module):
         if self.inplane_per_view is not None:
             per_view = self.inplane_per_view(h).view(len(h), self.num_sets, self.num_views, self.num_inplanes)
             inplanes = inplanes[:, None] + per_view[rows, sets]
-        return BoxPose(views, inplanes, None if self.box is None else self.box(h))
+        return BoxPose(views, inplanes, None if self.box is None else self.corner_deltas(h, maps, regions, boxes, size))
+
+    def corner_deltas(self, h: Tensor, maps: Sequence[Tensor], regions: Tensor, boxes: Tensor, size: int) -> Tensor:
+        """(N, 4) corner deltas: from the view trunk's features ``h`` (N, 256), or with ``refine_features="fine"``
+        from the crops' two finest ``maps`` sampled at ``regions`` with the given ``boxes`` drawn in."""
+        if self.box_features is None:
+            return self.box(h)
+        in_crop = boxes_in_crops(boxes)
+        samples = [roi_align(m, regions, FINE_SIZE, spatial_scale=m.shape[-1] / size, sampling_ratio=2, aligned=True)
+                   for m in list(maps)[:2]]
+        fine = self.box_features(torch.cat([*samples, box_mask(in_crop, FINE_SIZE)], dim=1))
+        return self.box(torch.cat([fine, in_crop - 0.5], dim=1))
 
 
 def crop_offsets(n: int, amount: float = TRAINING_JITTER / 2) -> Tensor:

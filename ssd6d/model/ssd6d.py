@@ -38,7 +38,8 @@ class SSD6D(nn.Module):
     ``box_pose``: None (the paper's: views from the SSD heads), ``"crop"`` or ``"roi"`` (``BoxPoseHead``, with
     crops of ``box_pose_crop`` pixels, outputs per class with ``box_pose_per_class``, in-plane logits of each view
     with ``box_inplane_per_view``, and with ``box_refine`` a correction of each box that the translation then
-    comes from, its deltas measured from the box or the crop's square, ``box_refine_frame``).
+    comes from, its deltas measured from the box or the crop's square, ``box_refine_frame``, and regressed from
+    the view trunk's features or a finer branch of their own, ``box_refine_features``).
     """
 
     def __init__(
@@ -56,6 +57,7 @@ class SSD6D(nn.Module):
         box_refine: bool = False,
         box_inplane_per_view: bool = False,
         box_refine_frame: str = "box",
+        box_refine_features: str = "shared",
     ):
         super().__init__()
         if (box_refine or box_inplane_per_view) and box_pose is None:
@@ -86,7 +88,7 @@ class SSD6D(nn.Module):
         self.box_pose = (None if box_pose is None else
                          BoxPoseHead(backbone.out_channels, num_classes, num_views, num_inplanes, box_pose,
                                      box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view,
-                                     refine_frame=box_refine_frame))
+                                     refine_frame=box_refine_frame, refine_features=box_refine_features))
         self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
         self._priors: dict[int, torch.Tensor] = {}
@@ -176,13 +178,15 @@ def build_ssd6d(
     box_refine: bool = False,
     box_inplane_per_view: bool = False,
     box_refine_frame: str = "box",
+    box_refine_features: str = "shared",
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
-    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view`` and ``box_refine_frame`` as in ``SSD6D``.
+    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view``, ``box_refine_frame`` and
+    ``box_refine_features`` as in ``SSD6D``.
     Raises ValueError for an input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
@@ -192,4 +196,5 @@ def build_ssd6d(
     )
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
-                 box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view, box_refine_frame)
+                 box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view, box_refine_frame,
+                 box_refine_features)

@@ -14,7 +14,8 @@ from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, HypothesisDetector
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.backbone import build_backbone
-from ssd6d.model.box_pose import BoxPose, apply_box_deltas, box_deltas, jitter_boxes, square_boxes
+from ssd6d.model.box_pose import (BoxPose, apply_box_deltas, box_deltas, box_mask, boxes_in_crops, jitter_boxes,
+                                  square_boxes)
 from ssd6d.model.ssd6d import SSD6D, build_ssd6d
 
 S = 96
@@ -151,7 +152,8 @@ def test_the_head_round_trips_through_a_checkpoint(tmp_path, per_view):
 
     config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
               "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "box_inplane_per_view": per_view,
-              "box_refine": True, "box_refine_frame": "square" if per_view else "box"}
+              "box_refine": True, "box_refine_frame": "square" if per_view else "box",
+              "box_refine_features": "fine" if per_view else "shared"}
     meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
             "inplane_step_deg": 15.0, "image_size": S, "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S,
             "height": S, "dataset_root": "/toy"}
@@ -168,6 +170,7 @@ def test_the_head_round_trips_through_a_checkpoint(tmp_path, per_view):
     assert saved["box_inplane_logits"].shape == ((1, 25, 5) if per_view else (1, 5))
     assert loaded.box_pose.source == "crop" and loaded.box_pose.crop_size == 64
     assert loaded.box_pose.refine_frame == config["box_refine_frame"]
+    assert loaded.box_pose.refine_features == config["box_refine_features"]
     assert torch.allclose(restored["box_deltas"], saved["box_deltas"], atol=1e-6)
 
 
@@ -311,6 +314,55 @@ def test_a_square_frame_head_learns_and_answers_its_box_from_the_crop_square():
     with pytest.raises(ValueError, match="refine_frame"):
         SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="roi",
               box_refine=True, box_refine_frame="square")
+
+
+def test_box_mask_gives_each_cell_its_share_inside_the_box():
+    mask = box_mask(torch.tensor([[0.125, 0.0, 0.5, 0.375]]), 4)[0, 0]  # x 0.5..2 cells, y 0..1.5 cells
+    expected = torch.tensor([[0.5, 1.0, 0.0, 0.0], [0.5, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    expected[1] *= 0.5  # the second row is half inside
+    assert torch.allclose(mask, expected)
+    assert torch.allclose(box_mask(torch.tensor([[0.1, 0.2, 0.7, 0.9]]), 12).sum() / 144, torch.tensor(0.6 * 0.7))
+
+
+def test_boxes_in_crops_place_each_box_in_its_square():
+    in_crop = boxes_in_crops(torch.tensor([[10.0, 20.0, 50.0, 30.0]]), margin=2.0)  # square side 80 about (30, 25)
+    assert torch.allclose(in_crop, torch.tensor([[0.25, 0.4375, 0.75, 0.5625]]))
+
+
+def fine_model(features: str) -> SSD6D:
+    torch.manual_seed(0)
+    return SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="crop",
+                 box_pose_crop=64, box_refine=True, box_refine_features=features).eval()
+
+
+def test_a_fine_branch_sees_the_given_box_that_the_crop_does_not_show():
+    """Two boxes of the same centre and longer side give the same crop; only the fine branch, which draws the
+    box in, can correct their shorter sides differently. It must still learn, and 'fine' needs crops."""
+    images = torch.rand(1, 3, S, S)
+    boxes = torch.tensor([[20.0, 30.0, 70.0, 50.0], [20.0, 20.0, 70.0, 60.0]])  # 50 x 20 and 50 x 40
+    idx, labels = torch.zeros(2, dtype=torch.long), torch.zeros(2, dtype=torch.long)
+    for features, differ in (("shared", False), ("fine", True)):
+        model = fine_model(features)
+        with torch.no_grad():
+            pose = model.box_pose_logits(images, model(images), idx, boxes, labels)
+        assert torch.allclose(pose.view_logits[0], pose.view_logits[1], atol=1e-5)  # the same crop
+        assert torch.allclose(pose.box_deltas[0], pose.box_deltas[1], atol=1e-5) != differ
+    model = fine_model("fine")
+    model.box_pose.train()
+    targets = torch.tensor([[1.0, -1.0, 0.5, 2.0], [-1.0, 0.5, 1.0, -2.0]])
+    optimizer = torch.optim.Adam(model.box_pose.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(40):
+        pose = model.box_pose_logits(images, model(images), idx, boxes, labels)
+        loss = F.smooth_l1_loss(pose.box_deltas, targets)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.2 * losses[0]
+    with pytest.raises(ValueError, match="refine_features"):
+        SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="roi",
+              box_refine=True, box_refine_features="fine")
 
 
 def per_view_model() -> SSD6D:
