@@ -3,7 +3,8 @@
 #   python -m ssd6d.train +exp=lmo_cpu data.root=/path/to/bop/lmo
 # (the models/ of any BOP LM-O copy; no real image is used for training or to choose the checkpoint:
 # best.pt is chosen on held-out synthetic renders). ImageNet EfficientNet-Lite0, frozen, with two-layer
-# heads and a box pose head (each box's view and in-plane angle per object, and its corrected corners),
+# heads and a box pose head (each box's view and in-plane angle per object, and its corrected corners from a
+# finer branch of its own),
 # at 256 px on 320 x 240 tiles of the camera (detection tiles test images the same way); batches
 # composed from a level-2 view bank under randomized lights and materials, over randomized backgrounds with
 # distractors (conf/data/composed.yaml), half of them with their objects gathered so they hide each other;
@@ -48,6 +49,9 @@ model:
   box_pose_per_class: true  # the box corrected by the same head (the translation comes from it): on held-out
   box_refine: true        # cluttered scenes approx. AR_MSSD top 0.048 -> 0.083, pool's best 0.226 -> 0.280, chosen
                           # 0.282 -> 0.312 against the SSD heads' views (docs/lmo_cpu.md, 2026-12-20)
+  box_refine_features: fine  # the correction from a branch of its own (the two finest maps at 12 x 12, the box drawn
+                          # in): held-out synthetic depth err with the GT rotation 0.071 / 0.071 / 0.087 -> 0.050 / 0.061
+                          # / 0.066 (occluded / cluttered / third set; docs/lmo_cpu.md, 2026-12-24)
   scales: null            # SSD's 0.1..0.9: LM-O objects are 30-140 px of a 256 px tile
 
 torch_threads: 1
@@ -63,8 +67,9 @@ train:
   log_every: 20
   val_every: 500
   checkpoint_every: 250
-  max_minutes: 120     # a cap: 4000 steps took 66 min on 2026-12-20's two cores shared with other work (1.0
-                       # steps/s; the SSD heads alone: 42 min at 1.6-1.9 steps/s), ~110 min on 2026-12-17's
+  max_minutes: 120     # a cap: 4000 steps took 76 min on 2026-12-24's two cores with the box correction's own branch,
+                       # 66 min on 2026-12-20's shared with other work (1.0 steps/s; the SSD heads alone: 42 min at
+                       # 1.6-1.9 steps/s), ~110 min on 2026-12-17's
 
 infer:                 # the test stage's decoding (conf/infer/), stored in the checkpoint
   score_threshold: 0.1 # a floor, not an operating point: it keeps 99 % of the true positives on held-out
