@@ -60,7 +60,8 @@ REFINE_FRAMES = ("box", "square")
 REFINE_FEATURES = ("shared", "fine")
 NUM_MAPS = 3        # the backbone's maps used: its three finest (stride 8, 16, 32 for the timm backbones)
 ROI_SIZE = 6        # RoIAlign samples per side
-FINE_SIZE = 12      # RoIAlign samples per side of the box correction's own branch (refine_features="fine")
+FINE_MAPS = 2       # the backbone's maps the box correction's own branch samples (refine_features="fine"): stride 8, 16
+FINE_SIZE = 12      # ... at this many RoIAlign samples per side
 CROP_MARGIN = 1.15  # a crop's side over the box's longer side: the whole outline, with some context
 TRAINING_JITTER = 0.1  # training boxes' corners move by up to this share of the box: a detector's boxes
 DELTA_UNIT = TRAINING_JITTER  # box deltas in units of the training jitter: targets of order 1 for smooth L1
@@ -144,6 +145,12 @@ def flat_boxes(boxes: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
     return image_idx, torch.cat(list(boxes)).float()
 
 
+def conv_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> list[nn.Module]:
+    """A 3x3 convolution (no bias), BatchNorm and ReLU: the head's layers, to unpack into an ``nn.Sequential``."""
+    return [nn.Conv2d(in_channels, out_channels, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(out_channels),
+            nn.ReLU(inplace=True)]
+
+
 class BoxPoseHead(nn.Module):
     """View and in-plane logits (and with ``refine_box`` corner deltas) of boxes:
     ``forward(images, maps, image_idx, boxes, labels, backbone)`` -> ``BoxPose``.
@@ -179,9 +186,7 @@ class BoxPoseHead(nn.Module):
             raise ValueError(f"the box pose head needs {NUM_MAPS} backbone maps, got {len(in_channels)}")
         self.source, self.crop_size = source, int(crop_size)
         self.features = nn.Sequential(
-            nn.Conv2d(sum(in_channels[:NUM_MAPS]), width, 3, padding=1, bias=False), nn.BatchNorm2d(width),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(width, width, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
+            *conv_bn_relu(sum(in_channels[:NUM_MAPS]), width), *conv_bn_relu(width, width, stride=2),
             nn.Flatten(),
             nn.Linear(width * ((ROI_SIZE + 1) // 2) ** 2, 256), nn.ReLU(inplace=True),
         )
@@ -197,12 +202,8 @@ class BoxPoseHead(nn.Module):
         self.box = self.box_features = None
         if refine_box and refine_features == "fine":
             self.box_features = nn.Sequential(
-                nn.Conv2d(sum(in_channels[:2]) + 1, width, 3, padding=1, bias=False), nn.BatchNorm2d(width),
-                nn.ReLU(inplace=True),
-                nn.Conv2d(width, width, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(width),
-                nn.ReLU(inplace=True),
-                nn.Conv2d(width, width, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(width),
-                nn.ReLU(inplace=True),
+                *conv_bn_relu(sum(in_channels[:FINE_MAPS]) + 1, width),  # + 1: the box's mask
+                *conv_bn_relu(width, width, stride=2), *conv_bn_relu(width, width, stride=2),
                 nn.Flatten(),
                 nn.Linear(width * ((FINE_SIZE + 3) // 4) ** 2, 256), nn.ReLU(inplace=True),
             )
@@ -252,7 +253,7 @@ class BoxPoseHead(nn.Module):
             return self.box(h)
         in_crop = boxes_in_crops(boxes)
         samples = [roi_align(m, regions, FINE_SIZE, spatial_scale=m.shape[-1] / size, sampling_ratio=2, aligned=True)
-                   for m in list(maps)[:2]]
+                   for m in list(maps)[:FINE_MAPS]]
         fine = self.box_features(torch.cat([*samples, box_mask(in_crop, FINE_SIZE)], dim=1))
         return self.box(torch.cat([fine, in_crop - 0.5], dim=1))
 
