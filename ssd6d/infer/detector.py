@@ -33,7 +33,7 @@ from ssd6d.infer.decode import BoxDetections, class_thresholds, decode_detection
 from ssd6d.infer.detections import Detections
 from ssd6d.infer.pool import hypothesis_pool
 from ssd6d.infer.reference_table import ReferenceTable
-from ssd6d.infer.tiles import merge_tiles, tile_intrinsics, tile_windows
+from ssd6d.infer.tiles import merge_tiles, premerge, tile_intrinsics, tile_windows
 from ssd6d.model.box_pose import BoxPose, apply_box_deltas, box_sizes, crop_offsets
 from ssd6d.model.ssd6d import SSD6D
 
@@ -132,6 +132,7 @@ class OutputDecoder:
     def decode(
         self, outputs: Mapping[str, Tensor], K: Tensor, image_size: tuple[int, int],
         pose_logits: Callable[[BoxDetections], BoxPose] | None = None,
+        keep: Callable[[BoxDetections], Tensor] | None = None,
     ) -> list[Detections]:
         """Detections of a batch from network outputs (``SSD6D.forward``'s dict, (B, A, ...)).
 
@@ -139,6 +140,7 @@ class OutputDecoder:
         pose_logits: the kept boxes (``BoxDetections``, network-input pixels) -> their view (N, V) and
         in-plane (N, R) logits (a box pose head's ``BoxPose``; with ``box_deltas`` the boxes are corrected by
         them before the translation is taken from them); None = the SSD heads' at each box's default box.
+        keep: the decoded boxes -> the indices (ascending) of those to pose (e.g. ``tiles.premerge``; None: all).
         """
         missing = [key for key in OUTPUT_KEYS if key not in outputs]
         if missing:
@@ -159,6 +161,9 @@ class OutputDecoder:
             self.variances,
             self.config.max_per_class,
         )
+        if keep is not None:
+            chosen = keep(kept)
+            kept = BoxDetections(*(t[chosen] for t in kept))
         if pose_logits is None:
             view_logits = outputs["view_logits"][kept.image_idx, kept.prior_idx]
             inplane_logits = outputs["inplane_logits"][kept.image_idx, kept.prior_idx]
@@ -289,21 +294,26 @@ class HypothesisDetector:
         windows = tile_windows(width, height, n)  # (T, 4)
         (x0, y0, x1, y1), T = windows[0].tolist(), len(windows)  # all tiles have the first one's size
         crops = torch.stack([images[..., b:b + y1 - y0, a:a + x1 - x0] for a, b in windows[:, :2].tolist()], 1)
-        tiles = self.decode(self.network_input(crops.flatten(0, 1)), tile_intrinsics(K, windows).flatten(0, 1),
-                            (x1 - x0, y1 - y0))
         config = self.decoder.config
+
+        def premerged(kept: BoxDetections) -> Tensor:  # poses only for the boxes that can survive the merge
+            return premerge(kept, T, config.max_per_class)
+
+        tiles = self.decode(self.network_input(crops.flatten(0, 1)), tile_intrinsics(K, windows).flatten(0, 1),
+                            (x1 - x0, y1 - y0), premerged)
         return [merge_tiles(tiles[i * T:(i + 1) * T], windows, (width, height), config.nms_iou, config.top_k,
                             config.max_per_class) for i in range(len(images))]
 
-    def decode(self, network_input: Tensor, K: Tensor, image_size: tuple[int, int]) -> list[Detections]:
-        """The network on its input (B, 3, S, S), decoded; the pool's views from the box pose head where the
-        network has one."""
+    def decode(self, network_input: Tensor, K: Tensor, image_size: tuple[int, int],
+               keep: Callable[[BoxDetections], Tensor] | None = None) -> list[Detections]:
+        """The network on its input (B, 3, S, S), decoded (the boxes ``keep`` picks, ``OutputDecoder.decode``);
+        the pool's views from the box pose head where the network has one."""
         outputs = self.model(network_input)
         pose_logits = None
         if getattr(self.model, "box_pose", None) is not None:
             def pose_logits(kept: BoxDetections) -> BoxPose:
                 return self.model.box_pose_logits(network_input, outputs, kept.image_idx, kept.boxes, kept.labels)
-        return self.decoder.decode(outputs, K, image_size, pose_logits)
+        return self.decoder.decode(outputs, K, image_size, pose_logits, keep)
 
     def network_input(self, images: Tensor) -> Tensor:
         """Images (B, 3, H, W) resized to the network's S x S, as training resized its samples."""

@@ -7,6 +7,12 @@ image's width and height, and each tile is detected as an image of its own: crop
 a tile's K is the image's with the principal point moved by the tile's corner, and its poses are already
 in the camera frame. The merge drops detections touching a tile edge inside the image (cut objects; an
 object under half a tile lies whole inside a neighbouring tile), then runs per-object NMS over all tiles.
+The box pose head and the pose pools run only for the detections that can survive the merge (``premerge``):
+an object lies in at most ``TILES_PER_POINT`` tiles, so the ``max_per_class`` best objects of a class bring
+at most that many times as many detections. The cut is by score alone. The merge's own rules on the SSD heads'
+boxes, before the box pose head corrects them, lost recall (held-out occluded scenes, ``refine=none``:
+0.785 -> 0.746 with the edge rule, NMS and twice the caps, 0.641 with NMS alone); by score it stays 0.785
+with 47 of 60 detections a frame posed there, and ~64 of ~175 on LM-O's real frames.
 """
 
 from __future__ import annotations
@@ -17,8 +23,10 @@ import torch
 from torch import Tensor
 from torchvision.ops import batched_nms
 
-from ssd6d.infer.decode import top_per_group
+from ssd6d.infer.decode import BoxDetections, top_per_group
 from ssd6d.infer.detections import Detections, concatenate, select
+
+TILES_PER_POINT = 4  # tiles overlapping by half: a point of the image lies in at most 4
 
 
 def tile_windows(width: int, height: int, n: int) -> Tensor:
@@ -37,6 +45,17 @@ def tile_intrinsics(K: Tensor, windows: Tensor) -> Tensor:
     shift = torch.zeros(len(windows), 3, 3, dtype=K.dtype, device=K.device)
     shift[:, 0, 2], shift[:, 1, 2] = windows[:, 0].to(K), windows[:, 1].to(K)
     return K[:, None] - shift[None]
+
+
+def premerge(kept: BoxDetections, tiles_per_image: int, max_per_class: int | None) -> Tensor:
+    """The indices (ascending, so sorted by tile then score) of a batch's decoded detections (``BoxDetections``,
+    each image of the batch one tile, ``tiles_per_image`` tiles per image in turn) among the
+    ``TILES_PER_POINT * max_per_class`` best-scored of their object in their image (None: all)."""
+    if max_per_class is None:
+        return torch.arange(len(kept.scores), device=kept.scores.device)
+    classes = int(kept.labels.max()) + 1 if len(kept.labels) else 1
+    groups = kept.image_idx // tiles_per_image * classes + kept.labels
+    return top_per_group(groups, kept.scores, TILES_PER_POINT * max_per_class)
 
 
 def merge_tiles(tiles: list[Detections], windows: Tensor, image_size: tuple[int, int], nms_iou: float,

@@ -8,7 +8,8 @@ import torch
 from ssd6d.geometry.camera import project_points
 from ssd6d.infer import DecoderConfig, Detections, HypothesisDetector, OutputDecoder
 from ssd6d.infer.oracle import oracle_outputs
-from ssd6d.infer.tiles import merge_tiles, tile_intrinsics, tile_windows
+from ssd6d.infer.decode import BoxDetections
+from ssd6d.infer.tiles import merge_tiles, premerge, tile_intrinsics, tile_windows
 
 from .test_detector import INPLANES, VIEWS, K, detector, objects  # noqa: F401  (fixtures)
 
@@ -63,6 +64,20 @@ def test_merge_drops_cut_objects_and_keeps_one_of_each_duplicate():
     capped = merge_tiles([left, other], windows, (480, 240), nms_iou=0.45, top_k=10, max_per_class=2)
     assert capped.obj_ids.tolist() == [3, 5, 5, 3]
     assert capped.scores.tolist() == pytest.approx([0.9, 0.8, 0.7, 0.6])
+
+
+def test_the_premerge_keeps_each_images_best_of_each_object_by_score_alone():
+    """Two images of two tiles each in one batch: per image and object the 4 x max_per_class best, wherever
+    their boxes lie (no NMS or edge rule before the boxes are corrected); None keeps all."""
+    scores = torch.tensor([0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.95, 0.85, 0.75])
+    tiles = torch.tensor([0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 3, 3])  # tiles 0, 1: the first image; 2, 3: the second
+    labels = torch.tensor([0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0])
+    same = torch.zeros(12, 4)  # one box for all: a premerge by boxes would keep one of each object
+    batch = BoxDetections(tiles, torch.zeros(12, dtype=torch.long), labels, scores, same)
+    kept = premerge(batch, 2, 1)
+    assert kept.tolist() == [0, 1, 2, 3, 5, 6, 9, 10, 11]  # class 0 of image 0: its 4 best; class 1 and image 1: all
+    assert premerge(batch, 2, None).tolist() == list(range(12))
+    assert premerge(batch, 4, 1).tolist() == [0, 1, 5, 6, 9, 10]  # all four tiles one image: 0.95, 0.9, 0.85, 0.8
 
 
 def test_a_box_decoded_in_a_tile_gives_the_pose_of_the_same_box_in_the_whole_image(detector):  # noqa: F811
