@@ -29,12 +29,16 @@ from ssd6d.refine.robust_lm import inlier_rms, robust_lm
 from ssd6d.refine.templates import Templates
 
 
-def project_model_points(R: Tensor, t: Tensor, X: Tensor, K: Tensor) -> Tensor:
-    """Pixels (N, M, 2) of model points X (N, M, 3) under K (3, 3), depth clamped to stay in front of the
-    camera. The pinhole of ``geometry.camera.project_points`` (skew ignored), written out: it runs inside
-    forward-mode AD every iteration, where Kornia's checks and wrappers cost more than the arithmetic."""
-    points = transform_points(R, t, X)
+def pinhole(points: Tensor, K: Tensor) -> Tensor:
+    """Pixels (..., 2) of camera-frame points (..., 3) under K (3, 3), depth clamped to stay in front of the
+    camera. The pinhole of ``geometry.camera.project_points`` (skew ignored), written out: it runs in every
+    refinement and verification round, where Kornia's checks and wrappers cost more than the arithmetic."""
     return points[..., :2] / points[..., 2:].clamp(min=MIN_Z) * K.diagonal()[:2] + K[:2, 2]
+
+
+def project_model_points(R: Tensor, t: Tensor, X: Tensor, K: Tensor) -> Tensor:
+    """Pixels (N, M, 2) of model points X (N, M, 3) under K (3, 3) (``pinhole``)."""
+    return pinhole(transform_points(R, t, X), K)
 
 
 def _contour_residual(R: Tensor, t: Tensor, X: Tensor, focal_normal: Tensor, offset: Tensor) -> Tensor:
@@ -43,6 +47,22 @@ def _contour_residual(R: Tensor, t: Tensor, X: Tensor, focal_normal: Tensor, off
     (N, M) precomputed (``_contour_terms``): the fewest operations inside forward-mode AD, which pays per op."""
     points = torch.baddbmm(t[:, None, :], X, R.transpose(1, 2))  # R X + t in one op
     return (points[..., :2] / points[..., 2:].clamp(min=MIN_Z) * focal_normal).sum(-1) + offset
+
+
+def _contour_jacobian(R: Tensor, t: Tensor, X: Tensor, focal_normal: Tensor,
+                      offset: Tensor) -> tuple[Tensor, Tensor]:
+    """``_contour_residual`` (N, M) and its Jacobian (N, M, 6) with respect to the pose update (omega, v) at
+    zero (``robust_lm``'s ``jacobian_fn``), written out: with q = R X and p = q + t, r = fn . (p_xy / p_z) +
+    offset has gradient g = (fn / z, -fn . p_xy / z^2) in p, and p moves by omega x q + v, so dr/domega = q x g
+    and dr/dv = g. Where the depth is clamped (``MIN_Z``) it has no gradient in z, as under autograd."""
+    q = X @ R.transpose(1, 2)
+    p = q + t[:, None, :]
+    z = p[..., 2:].clamp(min=MIN_Z)
+    xy = p[..., :2] / z
+    gradient_xy = focal_normal / z
+    gradient_z = torch.where(p[..., 2] > MIN_Z, -(gradient_xy * xy).sum(-1), 0.0)
+    g = torch.cat([gradient_xy, gradient_z[..., None]], dim=-1)
+    return torch.cat([torch.linalg.cross(q, g), g], dim=-1), (xy * focal_normal).sum(-1) + offset
 
 
 def _contour_terms(targets: Tensor, normals: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
@@ -121,7 +141,8 @@ def refine_rgb(
         found &= active[:, None]
         targets = uv + offset[..., None] * normals
         data = (X, *_contour_terms(targets, normals, K))
-        R, t, r = robust_lm(_contour_residual, R, t, data, found, scale, c.n_iters, prior=prior)
+        R, t, r = robust_lm(_contour_residual, R, t, data, found, scale, c.n_iters, prior=prior,
+                            jacobian_fn=_contour_jacobian)
         n_correspondences = torch.where(active, count, n_correspondences)
         residual = torch.where(active, inlier_rms(r, found, scale), residual)
     R, t = reset_failed(R, t, R0, t0, status)

@@ -8,7 +8,9 @@ the cost, and the damping of each hypothesis grows on a rejected step and shrink
 All hypotheses are solved together. Since hypothesis n's residuals depend on its own update only, one
 forward-mode Jacobian (``torch.func.jacfwd``) with respect to a single update shared by the whole batch
 gives every ``dr_n / d delta_n`` at once (six tangents, no per-hypothesis loop or vmap), and the 6x6
-normal equations are solved in one batched ``torch.linalg.solve``.
+normal equations are solved in one batched ``torch.linalg.solve``. A residual whose Jacobian is cheap to write
+down can bring it (``jacobian_fn``): forward-mode AD pays per operation, and for the contour residual it was
+most of the refinement's time.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ def robust_lm(
     n_iters: int,
     damping: float = 1e-3,
     prior: tuple[Tensor, Tensor, Tensor] | None = None,
+    jacobian_fn: Callable[..., tuple[Tensor, Tensor]] | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Refine poses R (N, 3, 3), t (N, 3) (float64) against fixed correspondences.
 
@@ -56,7 +59,10 @@ def robust_lm(
     sigma, in the residual's unit. prior: optional ``(R_ref (N, 3, 3), t_ref (N, 3), sigma (6,))``, a
     Gaussian prior on the deviation from a reference pose (``pose_deviation``), weighted so that a
     deviation of one sigma in one coordinate costs as much as every valid residual being off by one unit
-    (one pixel for contours). Returns (R, t, residuals (N, M)) at the final poses.
+    (one pixel for contours). jacobian_fn(R, t, *data) -> (J (N, M, 6), r (N, M)): the residuals' Jacobian
+    with respect to the update (omega, v) at zero, as ``residual_fn`` differentiated under the first-order update
+    ``R -> (I + [omega]x) R``, ``t -> t + v`` (None: forward-mode AD). Returns (R, t, residuals (N, M)) at the
+    final poses.
     """
     n = len(R)
     precision = torch.zeros(n, 6, dtype=R.dtype)
@@ -71,7 +77,11 @@ def robust_lm(
         r = residual_fn(R_first_order, t0 + delta[3:], *data)
         return r, r
 
-    jacobian = jacfwd(residual_of_shared_update, has_aux=True)
+    if jacobian_fn is None:
+        shared_jacobian = jacfwd(residual_of_shared_update, has_aux=True)
+
+        def jacobian_fn(R_: Tensor, t_: Tensor, *data_: Tensor) -> tuple[Tensor, Tensor]:
+            return shared_jacobian(torch.zeros(6, dtype=R.dtype), R_, t_)
 
     def deviation(R_: Tensor, t_: Tensor) -> Tensor:
         return pose_deviation(R_, t_, R_ref, t_ref) if prior is not None else torch.zeros(n, 6, dtype=R.dtype)
@@ -81,10 +91,9 @@ def robust_lm(
         return data_cost + (precision * deviation(R_, t_).square()).sum(1)
 
     lam = torch.full((n,), damping, dtype=R.dtype)
-    zero = torch.zeros(6, dtype=R.dtype)
     r = residual_fn(R, t, *data) if n else torch.zeros(valid.shape, dtype=R.dtype)
     for _ in range(n_iters if n else 0):
-        J, r = jacobian(zero, R, t)  # (N, M, 6), (N, M)
+        J, r = jacobian_fn(R, t, *data)  # (N, M, 6), (N, M)
         w = geman_mcclure_weight(r.square(), scale) * valid
         # The prior's Jacobian is ~identity in (omega, v) near the reference.
         A = torch.einsum("nmi,nm,nmj->nij", J, w, J) + torch.diag_embed(precision)

@@ -67,16 +67,15 @@ def depth_factors(search: float, step: float) -> Tensor:
 
 def best_verified_depth(R: Tensor, t: Tensor, score: Tensor, scores, factors: Tensor) -> tuple[Tensor, Tensor]:
     """Each hypothesis R (N, 3, 3), t (N, 3) (verified ``score`` (N,) as it is) with t scaled by the factor
-    of ``factors`` that ``scores(R, t)`` rates best (ties keep the smaller change): returns (t, score)."""
-    best_t, best = t.clone(), score.clone()
-    for factor in sorted(factors.tolist(), key=lambda f: abs(f - 1.0)):  # one batch per factor
-        if factor == 1.0:
-            continue
-        scaled = t * factor
-        candidate = scores(R, scaled)
-        better = candidate > best
-        best_t, best = torch.where(better[:, None], scaled, best_t), torch.where(better, candidate, best)
-    return best_t, best
+    of ``factors`` that ``scores(R, t, factors) -> (F, N)`` rates best (ties keep the smaller change): returns
+    (t, score)."""
+    order = sorted((f for f in factors.tolist() if f != 1.0), key=lambda f: abs(f - 1.0))
+    if not order or not len(t):
+        return t.clone(), score.clone()
+    candidates = torch.tensor([1.0, *order], dtype=t.dtype)
+    rated = torch.cat([score[None], scores(R, t, candidates[1:])])  # (1 + F, N): as it is first
+    best = rated.argmax(0)  # the first of the best: the smallest change among ties
+    return t * candidates[best][:, None], rated.gather(0, best[None])[0]
 
 
 def refine_and_select(
@@ -120,10 +119,13 @@ def refine_and_select(
         depth = check_depth(depth)
         scene = scene_surface(depth, torch.as_tensor(K, dtype=torch.float64).reshape(3, 3), config.max_depth_jump)
 
-    def scores(R_: Tensor, t_: Tensor) -> Tensor:
+    def scores(R_: Tensor, t_: Tensor, factors: Tensor | None = None) -> Tensor:
+        """(N,), or with depth ``factors`` (F,) (F, N) with t scaled by each"""
         ids = [obj_id for obj_id in obj_ids for _ in range(len(R_) // max(n, 1))]  # the pool, or its preselection
         if verify == "rgb":
-            return verify_rgb(image, K, R_, t_, ids, templates, config.scores, edges=edges)
+            return verify_rgb(image, K, R_, t_, ids, templates, config.scores, edges=edges, depth_factors=factors)
+        if factors is not None:
+            return torch.stack([scores(R_, t_ * f) for f in factors.tolist()])
         return verify_rgbd(depth, K, R_, t_, ids, templates, config.scores, config.max_depth_jump, scene)
 
     kept = torch.arange(p).expand(n, p)
@@ -188,8 +190,8 @@ def polished(image: Tensor, K: Tensor, R: Tensor, t: Tensor, obj_ids: Sequence[i
     edges = image_edges(image, polish.edge_sigma)
     verify = VerifyConfig(full_magnitude=polish.full_magnitude, max_depth_gap=config.scores.max_depth_gap)
 
-    def scores(R_: Tensor, t_: Tensor) -> Tensor:
-        return verify_rgb(image, K, R_, t_, obj_ids, templates, verify, edges=edges)
+    def scores(R_: Tensor, t_: Tensor, factors: Tensor | None = None) -> Tensor:
+        return verify_rgb(image, K, R_, t_, obj_ids, templates, verify, edges=edges, depth_factors=factors)
 
     if polish.depth_search:
         t, _ = best_verified_depth(R, t, scores(R, t), scores, depth_factors(polish.depth_search, polish.depth_step))

@@ -27,7 +27,7 @@ from torch import Tensor
 
 from ssd6d.geometry.camera import MIN_Z, transform_points
 from ssd6d.refine.config import VerifyConfig
-from ssd6d.refine.contour import points_in_image, project_model_points
+from ssd6d.refine.contour import pinhole, points_in_image
 from ssd6d.refine.edges import EdgeMap, image_edges, sample_edge_map
 from ssd6d.refine.hypotheses import check_depth, check_hypotheses, check_image
 from ssd6d.refine.icp import pixel_index, scene_surface
@@ -49,22 +49,33 @@ def verify_rgb(
     config: VerifyConfig = VerifyConfig(),
     edges: EdgeMap | None = None,
     edge_sigma: float = 1.0,
+    depth_factors: Tensor | None = None,
 ) -> Tensor:
     """RGB contour-orientation score (N,) float64 in [0, 1] of hypotheses R (N, 3, 3), t (N, 3) in image
-    (3, H, W); see the module docstring. edges: precomputed ``image_edges(image, edge_sigma)``."""
+    (3, H, W); see the module docstring. edges: precomputed ``image_edges(image, edge_sigma)``.
+    depth_factors: (F,) scores (F, N) of each hypothesis with t scaled by each factor instead: moving along
+    its ray keeps the direction it is seen from, so its template and rotated points are gathered once."""
     image = check_image(image)
-    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, tuple(image.shape[1:]))
+    image_size = tuple(image.shape[1:])
+    K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, image_size)
+    factors = torch.ones(1, dtype=torch.float64) if depth_factors is None else torch.as_tensor(depth_factors)
     if not obj_ids:
-        return torch.zeros(0, dtype=torch.float64)
+        return torch.zeros(0 if depth_factors is None else (len(factors), 0), dtype=torch.float64)
     edges = edges if edges is not None else image_edges(image, edge_sigma)
     X, tips, valid = templates.contour(obj_ids, R, t)
-    uv = project_model_points(R, t, X, K)
-    normals = F.normalize(project_model_points(R, t, tips, K) - uv, dim=-1, eps=1e-12)
-    inside = points_in_image(uv, valid & (transform_points(R, t, X)[..., 2] > MIN_Z), tuple(image.shape[1:]))
-    magnitude, direction = sample_edge_map(edges, uv)
-    abs_cos = (direction.double() * normals).sum(-1).abs()
-    strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
-    return _masked_mean(abs_cos * strength, inside)
+    rotated, rotated_tips = X @ R.transpose(1, 2), tips @ R.transpose(1, 2)
+    scores = []
+    for factor in factors.tolist():
+        moved = t[:, None, :] * factor
+        points = rotated + moved
+        uv, tip_uv = pinhole(points, K), pinhole(rotated_tips + moved, K)
+        normals = F.normalize(tip_uv - uv, dim=-1, eps=1e-12)
+        inside = points_in_image(uv, valid & (points[..., 2] > MIN_Z), image_size)
+        magnitude, direction = sample_edge_map(edges, uv)
+        abs_cos = (direction.double() * normals).sum(-1).abs()
+        strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
+        scores.append(_masked_mean(abs_cos * strength, inside))
+    return scores[0] if depth_factors is None else torch.stack(scores)
 
 
 def verify_rgbd(

@@ -48,3 +48,33 @@ def test_robust_lm_recovers_poses_from_point_to_line_residuals_with_outliers():
     assert (t - t_true).norm(dim=1).max() < 1e-4
     assert (R - R_true).abs().max() < 1e-3
     assert r[valid & ~outlier].abs().max() < 0.05  # pixels
+
+
+def test_the_contour_jacobian_written_out_equals_forward_mode_ad():
+    """The refinement's hand-written Jacobian (``robust_lm``'s ``jacobian_fn``) against forward-mode AD of the
+    same residual under the same first-order update, a point behind the camera (clamped depth) included."""
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix, vector_to_skew_symmetric_matrix
+    from torch.func import jacfwd
+
+    from ssd6d.refine.contour import _contour_jacobian, _contour_residual
+
+    generator = torch.Generator().manual_seed(0)
+    N, M = 3, 40
+    R = axis_angle_to_rotation_matrix(torch.randn(N, 3, generator=generator, dtype=torch.float64))
+    t = torch.randn(N, 3, generator=generator, dtype=torch.float64) * 0.1 + torch.tensor([0.0, 0.0, 0.8],
+                                                                                        dtype=torch.float64)
+    X = torch.randn(N, M, 3, generator=generator, dtype=torch.float64) * 0.05
+    X[0, 0] = R[0].T @ (torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64) - t[0])  # at z = -0.2 in the camera
+    focal_normal = torch.randn(N, M, 2, generator=generator, dtype=torch.float64) * 500
+    offset = torch.randn(N, M, generator=generator, dtype=torch.float64) * 10
+
+    def shared_update(delta):
+        R_first_order = R + vector_to_skew_symmetric_matrix(delta[None, :3]) @ R
+        return _contour_residual(R_first_order, t + delta[3:], X, focal_normal, offset)
+
+    expected = jacfwd(shared_update)(torch.zeros(6, dtype=torch.float64))
+    J, r = _contour_jacobian(R, t, X, focal_normal, offset)
+    assert J.shape == (N, M, 6) and J.abs().max() > 1.0
+    assert torch.allclose(J, expected, rtol=1e-9, atol=1e-9)
+    assert torch.allclose(r, _contour_residual(R, t, X, focal_normal, offset), rtol=1e-12, atol=1e-12)
+    assert J[0, 0, 5] == 0 and expected[0, 0, 5] == 0 and J[1, 0, 5] != 0  # behind the camera: no depth gradient

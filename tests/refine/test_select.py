@@ -65,10 +65,12 @@ def test_depth_search_takes_each_pose_to_the_depth_that_verifies_best(make_scene
     R = torch.as_tensor(scene.R, dtype=torch.float64).expand(3, 3, 3)
     edges = image_edges(scene.image)
 
-    def scores(R_, t_):
-        return verify_rgb(scene.image, K, R_, t_, [9] * len(R_), refine_templates, edges=edges)
+    def scores(R_, t_, factors=None):
+        return verify_rgb(scene.image, K, R_, t_, [9] * len(R_), refine_templates, edges=edges, depth_factors=factors)
 
     before = scores(R, t)
+    factors = torch.tensor([0.9, 1.0, 1.1], dtype=torch.float64)  # one gather for all depths: the same scores
+    torch.testing.assert_close(scores(R, t, factors), torch.stack([scores(R, t * f) for f in factors.tolist()]))
     found_t, after = best_verified_depth(R, t, before, scores, depth_factors(0.15, 0.01))
     found = found_t[:, 2] / scene.t[2]
     assert ((found - 1).abs() <= 0.02).all(), found.tolist()
