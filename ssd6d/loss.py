@@ -14,7 +14,8 @@ With a box pose head (``ssd6d.model.box_pose``) the predictions also hold ``box_
 view terms stay (the single-shot decision is still trained and measured).
 With ``box_refine`` the predictions hold ``box_deltas`` (N, 4) and ``box_targets`` a third tensor, the deltas
 from each (jittered) training box to the instance's box: ``total`` adds ``alpha loss_box_fit`` (smooth L1 summed
-over the 4 corners, averaged over the instances).
+over the 4 corners, averaged over the instances), and with ``box_aux_deltas`` (the view trunk's own deltas,
+``box_refine_features="fine_aux"``) ``alpha loss_box_fit_aux`` of the same targets.
 
 Hard-negative mining, per image: the negatives with the highest background cross-entropy,
 ``floor(neg_pos_ratio * num_positives)`` of them (1:2 by default). An image without positives (no
@@ -117,6 +118,9 @@ class SSD6DLoss(nn.Module):
                 raise ValueError("the network has a box pose head: give box_targets (views, inplanes) of its boxes")
             views, inplanes = box_targets[:2]
             refine = "box_deltas" in predictions
+            # the box correction, and the view trunk's own deltas (box_refine_features="fine_aux"), a task only
+            fit_keys = {k: v for k, v in (("box_deltas", "loss_box_fit"), ("box_aux_deltas", "loss_box_fit_aux"))
+                        if k in predictions}
             if refine and len(box_targets) < 3:
                 raise ValueError("the box pose head refines boxes: give box_targets (views, inplanes, box deltas)")
             if len(views):
@@ -124,14 +128,14 @@ class SSD6DLoss(nn.Module):
                 # per-view in-plane logits are read at the true view (ssd6d.model.box_pose)
                 parts["loss_box_inplane"] = F.cross_entropy(
                     inplane_given_views(predictions["box_inplane_logits"], views), inplanes)
-                if refine:
-                    parts["loss_box_fit"] = F.smooth_l1_loss(predictions["box_deltas"], box_targets[2],
-                                                             reduction="sum") / len(views)
+                for key in fit_keys:
+                    parts[fit_keys[key]] = F.smooth_l1_loss(predictions[key], box_targets[2],
+                                                            reduction="sum") / len(views)
             else:  # no instance in the batch: zero, still in the graph
                 parts["loss_box_view"] = parts["loss_box_inplane"] = total * 0
-                if refine:
-                    parts["loss_box_fit"] = total * 0
+                for part in fit_keys.values():
+                    parts[part] = total * 0
             total = total + self.beta * parts["loss_box_view"] + self.gamma * parts["loss_box_inplane"]
-            if refine:
-                total = total + self.alpha * parts["loss_box_fit"]
+            for part in fit_keys.values():
+                total = total + self.alpha * parts[part]
         return dict(total=total, **parts, num_pos=num_pos)

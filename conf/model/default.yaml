@@ -17,4 +17,5 @@ box_refine: false        # box_pose: the head also corrects each box, and the tr
 box_refine_frame: box    # box_refine: its deltas measured from the box (box) or from the crop's square (square,
                          # box_pose=crop only: a crop does not show the box's shorter side; ssd6d.model.box_pose)
 box_refine_features: shared  # box_refine: its deltas from the view trunk's features (shared) or from a branch of its own
-                         # (fine, box_pose=crop only: the two finest maps at 12 x 12 with the box drawn in; ssd6d.model.box_pose)
+                         # (fine, box_pose=crop only: the two finest maps at 12 x 12 with the box drawn in; ssd6d.model.box_pose),
+                         # or fine_aux: fine, and the view trunk trained on the deltas too (a training task only)

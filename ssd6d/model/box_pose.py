@@ -30,7 +30,10 @@ three maps sampled 6 x 6 through one stride-2 convolution: a cell is a sixth of 
 by a fortieth), or ``"fine"`` (``source="crop"`` only), a branch of its own: the stride-8 and stride-16 maps sampled
 ``FINE_SIZE`` x ``FINE_SIZE`` (the stride-8 map of a 96 px crop at its own resolution), with the given box drawn in
 as a channel (each sample's share inside it, ``box_mask``), and its corners in the crop (``boxes_in_crops``)
-given to the last layer, so the head sees where the box's edges lie against the object's.
+given to the last layer, so the head sees where the box's edges lie against the object's. ``"fine_aux"``: the
+deltas of ``"fine"``, and the view trunk regresses them too, as a training task only (``aux_box_deltas``, not
+used to correct the box): with ``"fine"`` the view trunk no longer learns from the box loss, and its
+validation views fell (docs/lmo_cpu.md, 2026-12-24).
 
 With ``inplane_per_view`` the in-plane logits are those of each view, (N, V, R): the in-plane label is the turn
 left after the pose's view is snapped to its nearest label view, and near the pole, where "up" turns fast with
@@ -57,7 +60,7 @@ from torchvision.ops import roi_align
 
 SOURCES = ("crop", "roi")
 REFINE_FRAMES = ("box", "square")
-REFINE_FEATURES = ("shared", "fine")
+REFINE_FEATURES = ("shared", "fine", "fine_aux")
 NUM_MAPS = 3        # the backbone's maps used: its three finest (stride 8, 16, 32 for the timm backbones)
 ROI_SIZE = 6        # RoIAlign samples per side
 FINE_MAPS = 2       # the backbone's maps the box correction's own branch samples (refine_features="fine"): stride 8, 16
@@ -70,11 +73,13 @@ DELTA_UNIT = TRAINING_JITTER  # box deltas in units of the training jitter: targ
 class BoxPose(NamedTuple):
     """The box pose head's outputs for N boxes: view (N, V) and in-plane (N, R) logits ((N, V, R) with
     ``inplane_per_view``: those of each view), and with ``refine_box`` the corner deltas (N, 4) towards the
-    object's box (else None)."""
+    object's box (else None); with ``refine_features="fine_aux"`` the view trunk's own deltas (N, 4), a
+    training task only (else None)."""
 
     view_logits: Tensor
     inplane_logits: Tensor
     box_deltas: Tensor | None = None
+    aux_box_deltas: Tensor | None = None
 
 
 def inplane_given_views(inplane_logits: Tensor, views: Tensor) -> Tensor:
@@ -165,7 +170,8 @@ class BoxPoseHead(nn.Module):
         inplane_per_view: in-plane logits of each view (module docstring).
         width: the convolutions' channels.
         refine_frame: the box the corner deltas are measured from, ``"box"`` or ``"square"`` (module docstring).
-        refine_features: what the corner deltas are regressed from, ``"shared"`` or ``"fine"`` (module docstring).
+        refine_features: what the corner deltas are regressed from, ``"shared"``, ``"fine"`` or
+            ``"fine_aux"`` (module docstring).
     """
 
     def __init__(self, in_channels: Sequence[int], num_classes: int, num_views: int, num_inplanes: int,
@@ -178,8 +184,8 @@ class BoxPoseHead(nn.Module):
         if refine_frame not in REFINE_FRAMES or (refine_frame == "square" and source != "crop"):
             raise ValueError(f"refine_frame must be one of {REFINE_FRAMES} ('square' with source 'crop'), "
                              f"got {refine_frame!r} with source {source!r}")
-        if refine_features not in REFINE_FEATURES or (refine_features == "fine" and source != "crop"):
-            raise ValueError(f"refine_features must be one of {REFINE_FEATURES} ('fine' with source 'crop'), "
+        if refine_features not in REFINE_FEATURES or (refine_features != "shared" and source != "crop"):
+            raise ValueError(f"refine_features must be one of {REFINE_FEATURES} ('fine*' with source 'crop'), "
                              f"got {refine_features!r} with source {source!r}")
         self.refine_frame, self.refine_features = refine_frame, refine_features
         if len(in_channels) < NUM_MAPS:
@@ -199,8 +205,8 @@ class BoxPoseHead(nn.Module):
             self.inplane_per_view = nn.Linear(256, self.num_sets * num_views * num_inplanes)
             nn.init.zeros_(self.inplane_per_view.weight)
             nn.init.zeros_(self.inplane_per_view.bias)
-        self.box = self.box_features = None
-        if refine_box and refine_features == "fine":
+        self.box = self.box_features = self.aux_box = None
+        if refine_box and refine_features != "shared":
             self.box_features = nn.Sequential(
                 *conv_bn_relu(sum(in_channels[:FINE_MAPS]) + 1, width),  # + 1: the box's mask
                 *conv_bn_relu(width, width, stride=2), *conv_bn_relu(width, width, stride=2),
@@ -208,6 +214,8 @@ class BoxPoseHead(nn.Module):
                 nn.Linear(width * ((FINE_SIZE + 3) // 4) ** 2, 256), nn.ReLU(inplace=True),
             )
             self.box = nn.Linear(256 + 4, 4)
+            if refine_features == "fine_aux":
+                self.aux_box = nn.Linear(256, 4)
         elif refine_box:
             self.box = nn.Linear(256, 4)
 
@@ -224,8 +232,9 @@ class BoxPoseHead(nn.Module):
         if len(boxes) == 0:
             inplane_shape = (0, self.num_inplanes) if self.inplane_per_view is None else (0, self.num_views,
                                                                                           self.num_inplanes)
+            no_deltas = images.new_zeros(0, 4)
             return BoxPose(images.new_zeros(0, self.num_views), images.new_zeros(inplane_shape),
-                           None if self.box is None else images.new_zeros(0, 4))
+                           None if self.box is None else no_deltas, None if self.aux_box is None else no_deltas)
         size = images.shape[-1]
         if self.source == "crop":
             crops = roi_align(images, rois(image_idx, square_boxes(boxes)), self.crop_size, aligned=True)
@@ -244,10 +253,11 @@ class BoxPoseHead(nn.Module):
         if self.inplane_per_view is not None:
             per_view = self.inplane_per_view(h).view(len(h), self.num_sets, self.num_views, self.num_inplanes)
             inplanes = inplanes[:, None] + per_view[rows, sets]
-        return BoxPose(views, inplanes, None if self.box is None else self.corner_deltas(h, maps, regions, boxes, size))
+        return BoxPose(views, inplanes, None if self.box is None else self.corner_deltas(h, maps, regions, boxes, size),
+                       None if self.aux_box is None else self.aux_box(h))
 
     def corner_deltas(self, h: Tensor, maps: Sequence[Tensor], regions: Tensor, boxes: Tensor, size: int) -> Tensor:
-        """(N, 4) corner deltas: from the view trunk's features ``h`` (N, 256), or with ``refine_features="fine"``
+        """(N, 4) corner deltas: from the view trunk's features ``h`` (N, 256), or with ``refine_features="fine*"``
         from the crops' two finest ``maps`` sampled at ``regions`` with the given ``boxes`` drawn in."""
         if self.box_features is None:
             return self.box(h)

@@ -142,6 +142,8 @@ class SSD6D(nn.Module):
                 outputs["box_view_logits"], outputs["box_inplane_logits"] = pose.view_logits, pose.inplane_logits
                 if pose.box_deltas is not None:
                     outputs["box_deltas"] = pose.box_deltas
+                if pose.aux_box_deltas is not None:
+                    outputs["box_aux_deltas"] = pose.aux_box_deltas
         return outputs
 
     def box_pose_logits(self, images: torch.Tensor, outputs: dict, image_idx: torch.Tensor, boxes: torch.Tensor,
@@ -156,8 +158,10 @@ class SSD6D(nn.Module):
                              lambda crops: self.backbone_maps(crops, NUM_MAPS))
         if pose.box_deltas is None or self.box_pose.refine_frame == "box":
             return pose
-        corrected = apply_box_deltas(self.box_pose.reference_boxes(boxes), pose.box_deltas)
-        return pose._replace(box_deltas=box_deltas(boxes, corrected))
+        reference = self.box_pose.reference_boxes(boxes)
+        from_boxes = [None if d is None else box_deltas(boxes, apply_box_deltas(reference, d))
+                      for d in (pose.box_deltas, pose.aux_box_deltas)]
+        return pose._replace(box_deltas=from_boxes[0], aux_box_deltas=from_boxes[1])
 
 
 def build_ssd6d(

@@ -24,7 +24,8 @@ PANELS = (  # title, [(tag, style label)]
     ("validation accuracy / F1", [("val/view_accuracy", "view"), ("val/inplane_accuracy", "in-plane"),
                                   ("val/box_view_accuracy", "view, box head"),
                                   ("val/box_inplane_accuracy", "in-plane, box head"), ("val/f1", "F1")]),
-    ("box correction loss", [("loss/box_fit", "train, jittered boxes"), ("val/loss_box_fit", "validation, exact boxes")]),
+    ("box correction loss", [("loss/box_fit", "train, jittered boxes"), ("val/loss_box_fit", "validation, exact boxes"),
+                             ("loss/box_fit_aux", "train, view trunk's (a task only)")]),
 )
 
 

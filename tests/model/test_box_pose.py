@@ -365,6 +365,34 @@ def test_a_fine_branch_sees_the_given_box_that_the_crop_does_not_show():
               box_refine=True, box_refine_features="fine")
 
 
+def test_an_auxiliary_box_task_trains_the_view_trunk_without_touching_the_correction():
+    """'fine' keeps the box loss out of the view trunk; 'fine_aux' sends it there through the trunk's own deltas,
+    weighted by alpha, while the deltas that correct the box are still the fine branch's."""
+    images = torch.rand(2, 3, S, S)
+    gt = two_instances()
+    from ssd6d.training.batches import instance_pose_targets
+
+    boxes, classes, box_targets = instance_pose_targets(gt, "cpu", jitter=0.1)
+    loss_fn = SSD6DLoss(alpha=1.5)
+    trunk_grads = {}
+    for features in ("fine", "fine_aux"):
+        model = fine_model(features).train()
+        outputs = model(images, boxes, classes)
+        assert ("box_aux_deltas" in outputs) == (features == "fine_aux")
+        losses = loss_fn(outputs, assign_targets_batch(model.priors(S), gt), box_targets)
+        fits = [k for k in losses if k.startswith("loss_box_fit")]
+        grad = torch.autograd.grad(sum(losses[k] for k in fits), model.box_pose.features[0].weight, allow_unused=True)
+        trunk_grads[features] = grad[0]
+        if features == "fine_aux":
+            aux = F.smooth_l1_loss(outputs["box_aux_deltas"], box_targets[2], reduction="sum") / 2
+            assert math.isclose(float(losses["loss_box_fit_aux"].detach()), float(aux.detach()), rel_tol=1e-6)
+            assert not torch.allclose(outputs["box_aux_deltas"], outputs["box_deltas"])
+            model.box_pose.aux_box = None  # the correction does not depend on the auxiliary output
+            assert torch.allclose(model(images, boxes, classes)["box_deltas"], outputs["box_deltas"], atol=1e-6)
+    assert trunk_grads["fine"] is None or float(trunk_grads["fine"].abs().sum()) == 0
+    assert float(trunk_grads["fine_aux"].abs().sum()) > 0
+
+
 def per_view_model() -> SSD6D:
     """A head with in-plane logits of each view whose per-view part is not zero (it starts at zero)."""
     model = SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="crop",
