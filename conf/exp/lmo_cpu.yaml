@@ -75,7 +75,8 @@ infer:                 # the test stage's decoding (conf/infer/), stored in the 
   score_threshold: 0.1 # a floor, not an operating point: it keeps 99 % of the true positives on held-out
                        # synthetic LM-O scenes (their 1st percentile score is 0.09); F1 sweeps its own threshold
   max_per_class: 2     # LM-O shows each object once: a class's clutter cannot crowd the others out of ...
-  top_k: 20            # ... the 20 a frame that the refinement costs time for
+  top_k: 20            # ... the 20 a frame that the refinement costs time for (3 per object gains only on held-out
+                       # targets that share their image with a twin of their object; docs/lmo_cpu.md, 2026-12-24)
 
 refine:                # the test stage's refinement (conf/refine/), stored in the checkpoint
   rescore: true        # detections scored by network score x their pose's verification: on the same synthetic
