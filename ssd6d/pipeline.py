@@ -184,9 +184,9 @@ class StageGatherer:
             self.targets[(int(target["scene_id"]), int(target["im_id"]))].append(target)
         self.records, self.pools = [], []
 
-    def add(self, frame, width: int, network: Detections, refined: Detections) -> None:
+    def add(self, frame, width: int, network: Detections, refined: Detections, height: int | None = None) -> None:
         self.records += frame_stages(frame, self.targets.get((frame.scene_id, frame.im_id), []), network, refined,
-                                     self.objects, width)
+                                     self.objects, width, height)
         self.pools.append({"scene_id": frame.scene_id, "im_id": frame.im_id,
                            "network": {f.name: getattr(network, f.name) for f in fields(Detections)},
                            "refined": {f.name: getattr(refined, f.name) for f in fields(Detections)}})
@@ -214,7 +214,7 @@ def detect_frames(detector: HypothesisDetector, models: dict, frames, refine: Re
         if boxes is not None:
             boxes += detections.to_detections_2d(frame.scene_id, frame.im_id, elapsed)
         if stages is not None:
-            stages.add(frame, rgb.shape[1], network, detections)
+            stages.add(frame, rgb.shape[1], network, detections, rgb.shape[0])
         if overlay_dir is not None:
             renderer = renderer_for(renderer, models, rgb.shape[1], rgb.shape[0])
             picture = draw_detections(rgb, detections, frame.K, models, renderer)

@@ -22,7 +22,8 @@ from ssd6d.refine import RefineConfig
 # since 2026-12-23 the chosen poses are polished on sharper edges (refine.polish): 0.611 / 0.307 / 0.165;
 # the one before it (the SSD heads' views) 0.542 / 0.151 / 0.015 and 0.582 / 0.282 / 0.123.
 # 2026-12-24, retrained with the box correction from a branch of its own: rgb 0.611 / 0.320 / 0.189, none
-# 0.579 / 0.171 / 0.018 (the network's top hypothesis fell on these frames, not on the held-out synthetic ones)
+# 0.579 / 0.171 / 0.018 (the network's top hypothesis fell on these frames, not on the held-out synthetic ones);
+# with the box fit reading box sides at the image's edge as cut there (same day): rgb 0.607 / 0.320 / 0.189
 FLOORS = {"none": {"F1": 0.55, "AR_MSPD": 0.15, "AR_MSSD": 0.012},
           "rgb": {"F1": 0.58, "AR_MSPD": 0.29, "AR_MSSD": 0.170}}
 

@@ -102,10 +102,12 @@ def _matches(gt_boxes: torch.Tensor, boxes: torch.Tensor, scores: torch.Tensor) 
 
 
 def frame_stages(frame, targets: Sequence[Mapping], network: Detections, refined: Detections,
-                 objects: Mapping[int, StageObject], image_width: int) -> list[TargetStages]:
+                 objects: Mapping[int, StageObject], image_width: int,
+                 image_height: int | None = None) -> list[TargetStages]:
     """The ``TargetStages`` of one BOP ``frame`` (its ``targets``: records with obj_id and inst_count) from
     its detections before (``network``) and after refinement (``refined``, the same detections in the same
-    order, as ``ssd6d.pipeline.detect_stages`` returns them)."""
+    order, as ``ssd6d.pipeline.detect_stages`` returns them). With ``image_height`` the ground-truth rotation's box
+    fit reads a box side at the image's edge as cut there, as the pool's does (``fit_translation_to_box``)."""
     if len(network) != len(refined) or not torch.equal(network.obj_ids, refined.obj_ids):
         raise ValueError(f"network and refined detections differ: {len(network)} against {len(refined)}")
     out = []
@@ -124,13 +126,14 @@ def frame_stages(frame, targets: Sequence[Mapping], network: Detections, refined
         hits_visib = _matches(visib, boxes, scores)
         for gt, match, hit_visib in zip(gts, matched, hits_visib):
             stages = _stage_errors(gt, None if match < 0 else int(mine[match]), network, refined, objects[obj_id],
-                                   K, image_width)
+                                   K, image_width, image_height)
             out.append(TargetStages(frame.scene_id, frame.im_id, obj_id, float(gt.visib_fract), match >= 0,
                                     hit_visib >= 0, *stages))
     return out
 
 
-def _stage_errors(gt, d: int | None, network: Detections, refined: Detections, obj: StageObject, K, width: int):
+def _stage_errors(gt, d: int | None, network: Detections, refined: Detections, obj: StageObject, K, width: int,
+                  height: int | None = None):
     """(mssd, mspd, depth_ratio, depth_ratio_gt_R) of GT instance ``gt`` and detection ``d`` (None: missed)."""
     if d is None:
         missed = dict.fromkeys(STAGES, math.inf)
@@ -147,7 +150,7 @@ def _stage_errors(gt, d: int | None, network: Detections, refined: Detections, o
                         "refined_best": min(values[P:])}
     z_gt = float(gt.t[2])
     t_fit = fit_translation_to_box(network.boxes[d][None].double(), K[None], R_gt[:1], t[top][None],
-                                   obj.hull[None], BOX_FIT_ITERATIONS)
+                                   obj.hull[None], BOX_FIT_ITERATIONS, None if height is None else (width, height))
     return errors["mssd"], errors["mspd"], float(t[top, 2]) / z_gt, float(t_fit[0, 2]) / z_gt
 
 

@@ -199,6 +199,7 @@ class OutputDecoder:
             self.config.top_inplanes,
             self.z_ref,
             self.config.off_axis,
+            image_size,
         )
         best = pool.scores.argmax(dim=1)
         obj_ids = self.obj_ids.to(boxes.device)[kept.labels]

@@ -47,8 +47,12 @@ class HypothesisPool(NamedTuple):
     inplane_idx: Tensor
 
 
+BORDER_MARGIN = 1.0  # px: a box side this close to the image's edge is where the image ends, not the object
+
+
 def fit_translation_to_box(
-    boxes: Tensor, K: Tensor, R: Tensor, t: Tensor, points: Tensor, iterations: int = 3
+    boxes: Tensor, K: Tensor, R: Tensor, t: Tensor, points: Tensor, iterations: int = 3,
+    image_size: tuple[int, int] | None = None,
 ) -> Tensor:
     """Refine translations so the mesh's projected box matches the detected box.
 
@@ -56,10 +60,14 @@ def fit_translation_to_box(
     stretches the box (about 10 % at LM-O's image corners), which biases the depth. Each iteration projects
     ``points`` at (R, t), scales t along its ray by the ratio of box diagonals and shifts it so the box
     centres agree (the centre of the rescaled box predicted about the projected origin). Differentiable.
+    With ``image_size`` (width, height) a box side within ``BORDER_MARGIN`` of the image's edge is taken as cut
+    there (the object may go on beyond it): the scale comes from the axes whose two sides are both inside (none:
+    the depth stays), and each axis is placed by its centre, or by its one side inside, or not at all.
 
     Args:
         boxes: (M, 4) xyxy pixels; K: (M, 3, 3); R: (M, 3, 3); t: (M, 3) initial translations (z > 0);
         points: (M, H, 3) the mesh's points (e.g. its convex hull, padded by repeating a point).
+        image_size: (width, height) of the image the boxes are cut to (None: every side is the object's).
     Returns:
         (M, 3) translations.
     """
@@ -67,18 +75,27 @@ def fit_translation_to_box(
     principal = K[:, :2, 2]
     # the detected box in normalised camera coordinates (K^-1 keeps it axis-aligned)
     lo, hi = (boxes[:, :2] - principal) / focal, (boxes[:, 2:] - principal) / focal
-    target_centre, target_diag = (lo + hi) / 2, (hi - lo).norm(dim=-1)
+    lo_inside, hi_inside = torch.ones_like(lo, dtype=torch.bool), torch.ones_like(hi, dtype=torch.bool)
+    if image_size is not None:
+        lo_inside = boxes[:, :2] > BORDER_MARGIN
+        hi_inside = boxes[:, 2:] < boxes.new_tensor(image_size) - BORDER_MARGIN
+    whole = lo_inside & hi_inside  # (M, 2): the axes whose extent is the object's
+    target_diag = ((hi - lo).square() * whole).sum(-1).sqrt()
     rotated = points @ R.transpose(-1, -2)  # only t changes between iterations
     for _ in range(iterations):
         cam = rotated + t[:, None, :]
         uv = cam[..., :2] / cam[..., 2:]
         box_lo, box_hi = uv.amin(dim=1), uv.amax(dim=1)
-        scale = (box_hi - box_lo).norm(dim=-1) / target_diag
+        diag = ((box_hi - box_lo).square() * whole).sum(-1).sqrt()
+        scale = torch.where(whole.any(-1), diag / target_diag.clamp(min=1e-12), torch.ones_like(diag))
         origin = t[:, :2] / t[:, 2:]
         # moving the object along its ray by `scale` shrinks its image about the projected origin
-        centre = origin + ((box_lo + box_hi) / 2 - origin) / scale[:, None]
+        moved_lo = origin + (box_lo - origin) / scale[:, None]
+        moved_hi = origin + (box_hi - origin) / scale[:, None]
+        shift = torch.where(whole, (lo + hi - moved_lo - moved_hi) / 2,
+                            torch.where(lo_inside, lo - moved_lo, torch.where(hi_inside, hi - moved_hi, 0.0)))
         z = t[:, 2] * scale
-        t = torch.cat([(origin + target_centre - centre) * z[:, None], z[:, None]], dim=-1)
+        t = torch.cat([(origin + shift) * z[:, None], z[:, None]], dim=-1)
     return t
 
 
@@ -98,6 +115,7 @@ def hypothesis_pool(
     top_inplanes: int = 3,
     z_ref: float = 0.5,
     off_axis: bool = True,
+    image_size: tuple[int, int] | None = None,
 ) -> HypothesisPool:
     """Pose hypotheses of N detections.
 
@@ -113,6 +131,8 @@ def hypothesis_pool(
         top_views, top_inplanes: pool size per detection (capped at V and R).
         off_axis: apply the off-axis correction (module docstring): True for networks trained on
             ray-relative labels, False only for old checkpoints trained on on-axis labels.
+        image_size: (width, height) of the image the boxes lie in: the box fit then reads a side at its edge as
+            cut there (``fit_translation_to_box``); None: every side is the object's.
     Returns:
         HypothesisPool with P = min(top_views, V) * min(top_inplanes, R).
     """
@@ -156,5 +176,6 @@ def hypothesis_pool(
             t.reshape(-1, 3),
             points.to(boxes)[class_idx.reshape(-1)],
             box_fit_iterations,
+            image_size,
         ).reshape(N, P, 3)
     return HypothesisPool(R, t, scores, view_idx, inplane_idx)

@@ -122,6 +122,34 @@ def test_box_fit_reproduces_the_box_of_the_true_pose():
     assert torch.allclose(fitted, t, atol=1e-4)
 
 
+def test_box_fit_reads_a_side_at_the_image_edge_as_cut_there():
+    """Objects cut by the image's edge (640 x 480): on one side in x (their box's height is whole), on one side in
+    y, and at a corner. From the cut box and the true rotation the fit recovers t where an axis is whole (depth
+    from that axis, the cut axis placed by its side inside), and keeps the depth where none is; the same boxes
+    read as whole objects give depths several percent off."""
+    R = torch.from_numpy(Rotation.from_euler("xyz", [[20, -30, 40], [-50, 10, 100], [10, 60, -20]],
+                                             degrees=True).as_matrix())
+    t = torch.tensor([[-0.29, 0.02, 0.55], [0.05, 0.22, 0.5], [0.3, -0.23, 0.52]], dtype=torch.float64)
+    whole = box_from_points(project_points(transform_points(R, t, BOX_POINTS), K))
+    cut = whole.clamp(min=torch.zeros(4, dtype=torch.float64), max=torch.tensor([640.0, 480.0, 640.0, 480.0],
+                                                                                   dtype=torch.float64))
+    assert cut[0, 0] == 0 and cut[1, 3] == 480 and cut[2, 2] == 640 and cut[2, 1] == 0  # each is cut
+    assert (cut != whole).sum(1).tolist() == [1, 1, 2]
+    t0 = t * torch.tensor([1.05, 0.95, 1.1], dtype=torch.float64)
+    args = (K.expand(3, 3, 3), R, t0, BOX_POINTS.expand(3, 8, 3))
+    fitted = fit_translation_to_box(cut, *args, iterations=10, image_size=(640, 480))
+    assert torch.allclose(fitted[:2], t[:2], atol=1e-4)
+    assert torch.isclose(fitted[2, 2], t0[2, 2])  # a corner: no axis whole, the depth as it was
+    naive = fit_translation_to_box(cut, *args, iterations=10)
+    assert ((naive[:2, 2] / t[:2, 2] - 1).abs() > 0.03).all(), (naive[:, 2] / t[:, 2]).tolist()
+    # boxes inside the image fit as without image_size
+    inside = fit_translation_to_box(whole[:0].new_tensor([[100.0, 120, 180, 190]]), K[None], R[:1], t0[:1],
+                                    BOX_POINTS[None], iterations=3, image_size=(640, 480))
+    plain = fit_translation_to_box(whole[:0].new_tensor([[100.0, 120, 180, 190]]), K[None], R[:1], t0[:1],
+                                   BOX_POINTS[None], iterations=3)
+    assert torch.equal(inside, plain)
+
+
 def test_empty_pool_shapes():
     args = pool_inputs()[0]
     for key in ("boxes", "K", "labels", "view_logits", "inplane_logits"):
