@@ -110,11 +110,14 @@ def synthetic_instances(models, num_images, seed):
 
 
 def projected_boxes(models, obj_ids, R, t, K):
+    """The meshes' projected boxes cut to the image, as training labels them (``ssd6d.data.compose`` takes boxes of
+    masks on the canvas): the decoder reads a side at the image's edge as cut there (``fit_translation_to_box``)."""
     boxes = []
     for obj_id, Ri, ti in zip(obj_ids.tolist(), R, t):
         points = transform_points(Ri[None], ti[None], torch.from_numpy(models[obj_id].mesh.vertices))
         boxes.append(box_from_points(project_points(points, torch.from_numpy(K))))
-    return torch.cat(boxes)
+    image = torch.tensor([WIDTH, HEIGHT, WIDTH, HEIGHT], dtype=torch.float64)
+    return torch.minimum(torch.cat(boxes).clamp(min=0.0), image)
 
 
 def run_oracle(decoder, models, K, images, relative_to_ray):
@@ -218,17 +221,28 @@ def test_oracle_recovers_synthetic_poses(decoders, lmo_models, level, off_axis):
     bound = math.degrees(covering_radius(level) + INPLANE_STEP / 2)
     # an instance without a default box (another one overlaps it more) cannot be detected: no bound for it
     in_range = result["in_range"] & result["assigned"]
-    # With the correction, the ray is that of the estimated translation, not the true one: a small extra.
+    # With the correction, the ray is that of the estimated translation, not the true one: a small extra, and
+    # no bound where the image cuts the object's box (boxes are cut to the image as training labels them, see
+    # projected_boxes): its translation, read from fewer sides, is looser (measured: up to 9.1 deg at level 3).
     slack = 0.5 if off_axis else 1e-3
-    assert (result["rot_deg"][in_range] <= bound + slack).all(), result["rot_deg"][in_range].max()
+    boxes = torch.cat([image[3] for image in images])
+    cut = ((boxes[:, :2] <= 1.0) | (boxes[:, 2:] >= torch.tensor([WIDTH, HEIGHT]) - 1.0)).sum(1)
+    bounded = in_range & (cut == 0) if off_axis else in_range
+    assert (result["rot_deg"][bounded] <= bound + slack).all(), result["rot_deg"][bounded].max()
     if level == 3 and off_axis:
         # Ray-relative labels (the default) of the sampler's poses: as good as the on-axis ones were when the
         # sampler drew on-axis poses (median 3.6, p95 4.7 deg); measured median 3.4, p95 4.7 deg.
         rot = result["rot_deg"]
         assert rot.median() <= 4.0 and torch.quantile(rot, 0.95) <= 6.0, (rot.median(), torch.quantile(rot, 0.95))
     if level >= 2:
-        relative = (result["trans_m"] / result["t_gt"].norm(dim=1))[in_range]
-        assert relative.median() < 0.025 and torch.quantile(relative, 0.9) < 0.06, relative
+        # the depth of an object cut on one side comes from the other axis (looser: one axis's extent moves more
+        # with the rotation's error than the diagonal); one cut on more sides may have no whole axis: no bound
+        relative = result["trans_m"] / result["t_gt"].norm(dim=1)
+        whole, one_axis = relative[in_range & (cut == 0)], relative[in_range & (cut == 1)]
+        print(f"trans/dist: whole boxes n={len(whole)} median {whole.median():.4f} p90 {torch.quantile(whole, 0.9):.4f}; "
+              f"cut on one side n={len(one_axis)} median {one_axis.median():.4f}")
+        assert whole.median() < 0.025 and torch.quantile(whole, 0.9) < 0.06, whole
+        assert one_axis.median() < 0.05, one_axis
 
 
 def test_box_fit_reduces_the_off_axis_translation_bias(decoders, lmo_models):
