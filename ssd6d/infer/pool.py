@@ -60,8 +60,8 @@ def fit_translation_to_box(
     stretches the box (about 10 % at LM-O's image corners), which biases the depth. Each iteration projects
     ``points`` at (R, t), scales t along its ray by the ratio of box diagonals and shifts it so the box
     centres agree (the centre of the rescaled box predicted about the projected origin). Differentiable.
-    With ``image_size`` (width, height) a box side within ``BORDER_MARGIN`` of the image's edge is taken as cut
-    there (the object may go on beyond it): the scale comes from the axes whose two sides are both inside (none:
+    With ``image_size`` (width, height) a box side at the image's edge (within ``BORDER_MARGIN`` of it, or beyond:
+    a detector trained on boxes of masks on the canvas puts a cut object's side there) is taken as cut there: the scale comes from the axes whose two sides are both inside (none:
     the depth stays), and each axis is placed by its centre, or by its one side inside, or not at all.
 
     Args:
