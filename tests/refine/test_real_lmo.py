@@ -5,11 +5,12 @@ Prints ADD recall (ADD < 0.1 diameter) and mean rotation / translation errors be
 import numpy as np
 import pytest
 import torch
-from refine.refine_scenes import perturb
 
+from refine.refine_scenes import perturb
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.eval.pose import add, rotation_error_deg, translation_error
 from ssd6d.refine import RefineConfig, TemplateConfig, Templates, refine_and_select, refine_rgb
+from ssd6d.refine.config import PolishConfig
 
 
 def summary(name, R, t, frames_gt, models):
@@ -28,6 +29,9 @@ def summary(name, R, t, frames_gt, models):
     return recall, add_error
 
 
+GUARD_ONLY = RefineConfig(mode="rgb", depth_search=0.0, polish=PolishConfig(depth_search=0.0, n_rounds=0))
+
+
 @pytest.mark.slow
 def test_real_lmo_refinement_figure(lmo_dir):
     models = load_models(lmo_dir, "models_eval")
@@ -42,8 +46,12 @@ def test_real_lmo_refinement_figure(lmo_dir):
         R0, t0 = zip(*(perturb(rng, g.R, g.t, 1) for g in frame.instances))
         R0, t0 = np.concatenate(R0), np.concatenate(t0)
         result = refine_rgb(image, frame.K, R0, t0, ids, templates)
+        # the guard alone: the verification-driven depth searches (on by default, chosen on synthetic scenes)
+        # scatter the depth on these real frames from starts 1-3 cm off (2026-12-24: ADD recall 0.316 with both,
+        # 0.310 without the +-15 % search, 0.222 without the polish, 0.481 without either; median |dz| 17-25 mm
+        # against 8 mm), which this figure is not about (docs/lmo_cpu.md)
         selection = refine_and_select(
-            image, frame.K, R0[:, None], t0[:, None], ids, templates, RefineConfig(mode="rgb")
+            image, frame.K, R0[:, None], t0[:, None], ids, templates, GUARD_ONLY
         )
         inputs.append((R0, t0, Rg, tg, ids))
         raw.append((result.R, result.t))
