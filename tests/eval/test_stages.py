@@ -202,3 +202,19 @@ def test_diagnose_with_a_first_hypothesis_verification_reports_chosen_equal_to_t
     assert detected, "the tiny run detects nothing at threshold 0"
     for r in detected:
         assert r.mssd["chosen"] == pytest.approx(r.mssd["top"]) and r.mssd["refined_best"] == r.mssd["pool_best"]
+
+
+def test_the_ground_truth_rotations_depth_reads_a_box_cut_by_the_image_edge_from_its_sides_inside():
+    """An object reaching past the right edge of a 640 x 480 image, its box cut there (as boxes of masks are):
+    with the image's height given, the fit with the true rotation takes the depth from the whole vertical extent
+    and reads z / z_gt = 1; read as a whole box it puts the object too far."""
+    t = np.array([0.33, -0.03, 0.6])
+    box = projected_box(R_GT, t)
+    assert box[2] > 660 and 0 < box[0] and 0 < box[1] and box[3] < 480
+    cut = np.minimum(box, [640, 480, 640, 480])
+    frame = Frame(2, 7, K, Path("unused.png"), None, 1.0, (GtInstance(1, R_GT, t, cut, cut, 0.8),))
+    detections = pool([R_GT], t * 1.1, box=cut)
+    (record,) = frame_stages(frame, TARGET, detections, detections, {1: OBJECT}, 640, 480)
+    assert record.depth_ratio_gt_R == pytest.approx(1.0, abs=1e-3)
+    (as_whole,) = frame_stages(frame, TARGET, detections, detections, {1: OBJECT}, 640)
+    assert as_whole.depth_ratio_gt_R > 1.03

@@ -28,6 +28,7 @@ from ssd6d.geometry.symmetry import assign_view_inplane, symmetry_rotations
 from ssd6d.geometry.views import EQUATOR_TOLERANCE, LEVEL3_COVERING_RADIUS, inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, OutputDecoder
 from ssd6d.infer.oracle import oracle_outputs
+from ssd6d.infer.pool import BORDER_MARGIN
 from ssd6d.model.priors import DEFAULT_ASPECT_RATIOS, default_boxes, linear_scales
 
 S = 299
@@ -226,7 +227,7 @@ def test_oracle_recovers_synthetic_poses(decoders, lmo_models, level, off_axis):
     # projected_boxes): its translation, read from fewer sides, is looser (measured: up to 9.1 deg at level 3).
     slack = 0.5 if off_axis else 1e-3
     boxes = torch.cat([image[3] for image in images])
-    cut = ((boxes[:, :2] <= 1.0) | (boxes[:, 2:] >= torch.tensor([WIDTH, HEIGHT]) - 1.0)).sum(1)
+    cut = ((boxes[:, :2] <= BORDER_MARGIN) | (boxes[:, 2:] >= torch.tensor([WIDTH, HEIGHT]) - BORDER_MARGIN)).sum(1)
     bounded = in_range & (cut == 0) if off_axis else in_range
     assert (result["rot_deg"][bounded] <= bound + slack).all(), result["rot_deg"][bounded].max()
     if level == 3 and off_axis:
