@@ -29,8 +29,9 @@ class RgbRefineConfig:
     between the scene gradient and the contour normal. robust_scale: (first, last round) Geman-McClure sigma,
     pixels: wide while the pose is far off, narrow at the end. min_correspondences: a hypothesis with fewer
     matched points in any round stops and keeps its input pose. prior_sigma: Gaussian prior on the deviation
-    from the input pose (omega (rad) x, y, z, translation (m) x, y, z, camera axes) or None: depth is what
-    a contour constrains least, and without a prior a hypothesis in clutter can drift to a far, small pose
+    from the input pose (omega (rad) x, y, z in camera axes; the image position's shift x, y as metres at the
+    input depth; the depth change, m; ``robust_lm.pose_deviation``) or None: depth is what a contour
+    constrains least, and without a prior a hypothesis in clutter can drift to a far, small pose
     whose outline finds edges anywhere. Suits starting errors of ~15 deg / 3 cm.
     """
 

@@ -57,7 +57,7 @@ def robust_lm(
     residual_fn(R (N, 3, 3), t (N, 3), *data) -> (N, M) residuals, row n depending on hypothesis n only;
     finite for every input (invalid entries are masked by ``valid`` (N, M) bool). scale: Geman-McClure
     sigma, in the residual's unit. prior: optional ``(R_ref (N, 3, 3), t_ref (N, 3), sigma (6,))``, a
-    Gaussian prior on the deviation from a reference pose (``pose_deviation``), weighted so that a
+    Gaussian prior on the deviation from a reference pose (``pose_deviation``: rotation, image shift, depth), weighted so that a
     deviation of one sigma in one coordinate costs as much as every valid residual being off by one unit
     (one pixel for contours). jacobian_fn(R, t, *data) -> (J (N, M, 6), r (N, M)): the residuals' Jacobian
     with respect to the update (omega, v) at zero, as ``residual_fn`` differentiated under the first-order update
@@ -95,9 +95,10 @@ def robust_lm(
     for _ in range(n_iters if n else 0):
         J, r = jacobian_fn(R, t, *data)  # (N, M, 6), (N, M)
         w = geman_mcclure_weight(r.square(), scale) * valid
-        # The prior's Jacobian is ~identity in (omega, v) near the reference.
-        A = torch.einsum("nmi,nm,nmj->nij", J, w, J) + torch.diag_embed(precision)
-        b = torch.einsum("nmi,nm->ni", J, w * r) + precision * deviation(R, t)
+        # The prior's Jacobian: ~identity in omega near the reference, exact in v (``deviation_jacobian``).
+        J_prior = deviation_jacobian(t, t_ref) if prior is not None else torch.eye(6, dtype=R.dtype).expand(n, 6, 6)
+        A = torch.einsum("nmi,nm,nmj->nij", J, w, J) + torch.einsum("nki,nk,nkj->nij", J_prior, precision, J_prior)
+        b = torch.einsum("nmi,nm->ni", J, w * r) + torch.einsum("nki,nk->ni", J_prior, precision * deviation(R, t))
         diag = A.diagonal(dim1=1, dim2=2)
         ridge = RIDGE * diag.mean(1, keepdim=True) + 1e-30
         system = A + torch.diag_embed(lam[:, None] * diag + ridge)
@@ -113,11 +114,26 @@ def robust_lm(
 
 
 def pose_deviation(R: Tensor, t: Tensor, R_ref: Tensor, t_ref: Tensor) -> Tensor:
-    """(omega, v) (N, 6) taking the reference pose to (R, t) in ``apply_pose_update``'s convention, with
-    omega from the antisymmetric part of ``R R_ref^T`` (sin(angle) * axis: exact to first order)."""
+    """(omega, shift, depth) (N, 6) of (R, t) from the reference pose: omega from the antisymmetric part of
+    ``R R_ref^T`` (sin(angle) * axis: exact to first order, ``apply_pose_update``'s convention), the image
+    position's shift as metres at the reference depth, ``z_ref * (x, y) / z - (x_ref, y_ref)``, and the depth
+    change ``z - z_ref``. Moving along the reference's viewing ray costs depth only: a box fixes where an object
+    is seen better than how far it is, and a prior on camera x, y held an off-axis object's depth back."""
     M = R @ R_ref.transpose(1, 2)
     omega = 0.5 * torch.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
-    return torch.cat([omega, t - t_ref], dim=-1)
+    z, z_ref = t[:, 2:], t_ref[:, 2:]
+    return torch.cat([omega, z_ref * t[:, :2] / z - t_ref[:, :2], z - z_ref], dim=-1)
+
+
+def deviation_jacobian(t: Tensor, t_ref: Tensor) -> Tensor:
+    """(N, 6, 6) Jacobian of ``pose_deviation`` with respect to the update (omega, v) at (R, t): the identity in
+    omega (to first order near the reference), and in v the derivative of ``z_ref * (x, y) / z`` and z."""
+    n = len(t)
+    J = torch.eye(6, dtype=t.dtype).repeat(n, 1, 1)
+    z, ratio = t[:, 2], t_ref[:, 2] / t[:, 2]
+    J[:, 3, 3] = J[:, 4, 4] = ratio
+    J[:, 3, 5], J[:, 4, 5] = -ratio * t[:, 0] / z, -ratio * t[:, 1] / z
+    return J
 
 
 def inlier_rms(r: Tensor, valid: Tensor, scale: float) -> Tensor:

@@ -78,3 +78,48 @@ def test_the_contour_jacobian_written_out_equals_forward_mode_ad():
     assert torch.allclose(J, expected, rtol=1e-9, atol=1e-9)
     assert torch.allclose(r, _contour_residual(R, t, X, focal_normal, offset), rtol=1e-12, atol=1e-12)
     assert J[0, 0, 5] == 0 and expected[0, 0, 5] == 0 and J[1, 0, 5] != 0  # behind the camera: no depth gradient
+
+
+def test_the_prior_charges_depth_only_along_the_reference_ray_and_its_jacobian_is_exact():
+    """``pose_deviation``'s translation part is the image shift (metres at the reference depth) and the depth
+    change: moving an off-axis pose along its ray costs no shift; ``deviation_jacobian`` matches finite
+    differences under ``apply_pose_update``."""
+    from ssd6d.refine.pose_update import apply_pose_update
+    from ssd6d.refine.robust_lm import deviation_jacobian, pose_deviation
+
+    R = torch.as_tensor(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix())[None]
+    t_ref = torch.tensor([[0.25, -0.15, 1.0]], dtype=torch.float64)
+    along_ray = pose_deviation(R, t_ref * 1.1, R, t_ref)[0]
+    assert along_ray[:5].abs().max() < 1e-12 and abs(along_ray[5].item() - 0.1) < 1e-12
+    sideways = pose_deviation(R, t_ref + torch.tensor([[0.01, 0.0, 0.0]], dtype=torch.float64), R, t_ref)[0]
+    assert abs(sideways[3].item() - 0.01) < 1e-12 and sideways[4:].abs().max() < 1e-12
+
+    t = t_ref + torch.tensor([[0.02, 0.01, -0.1]], dtype=torch.float64)
+    columns = []
+    for k in range(6):
+        delta = torch.zeros(1, 6, dtype=torch.float64)
+        delta[0, k] = 1e-7
+        moved = pose_deviation(*apply_pose_update(R, t, delta), R, t_ref)
+        columns.append((moved - pose_deviation(R, t, R, t_ref)) / 1e-7)
+    numeric = torch.stack(columns, -1)[0]
+    # omega's rows are the identity to first order near the reference (R = R_ref here); v's are exact
+    torch.testing.assert_close(deviation_jacobian(t, t_ref)[0], numeric, atol=1e-6, rtol=1e-6)
+
+
+def test_a_tight_image_shift_prior_lets_an_off_axis_pose_move_along_its_ray():
+    """Points that fix the pose, an off-axis start 8 % too far along the true ray, a prior of 2 mm on the image
+    shift and 0.3 m on depth: the depth converges (a prior on camera x, y held it back: the step along the
+    ray moves x and y by 8 % of theirs)."""
+    rng = np.random.default_rng(1)
+    n, m = 2, 80
+    R_true = torch.as_tensor(Rotation.random(n, random_state=rng).as_matrix())
+    t_true = torch.tensor([[0.3, 0.2, 1.0], [-0.25, 0.15, 0.9]], dtype=torch.float64)
+    X = torch.as_tensor(rng.normal(size=(n, m, 3)) * 0.04)
+    normal = torch.nn.functional.normalize(torch.as_tensor(rng.normal(size=(n, m, 2))), dim=-1)
+    target = project(R_true, t_true, X)
+    valid = torch.ones(n, m, dtype=torch.bool)
+    t0 = t_true * 1.08
+    sigma = torch.tensor([0.3, 0.3, 0.3, 0.002, 0.002, 0.3], dtype=torch.float64)
+    R, t, _ = robust_lm(residual, R_true, t0, (X, target, normal), valid, scale=3.0, n_iters=20,
+                        prior=(R_true, t0, sigma))
+    assert ((t[:, 2] / t_true[:, 2]) - 1).abs().max() < 0.01, t / t_true
