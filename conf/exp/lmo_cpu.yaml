@@ -81,15 +81,8 @@ infer:                 # the test stage's decoding (conf/infer/), stored in the 
 refine:                # the test stage's refinement (conf/refine/), stored in the checkpoint
   rescore: true        # detections scored by network score x their pose's verification: on the same synthetic
                        # scenes AR_MSSD 0.331 -> 0.343, AR_MSPD 0.577 -> 0.588, detection F1 0.886 -> 0.884
-  depth_search: 0.0    # no search of each refined pose's depth by verification: with the refinement's prior along the
-                       # viewing ray (below) the contours find the depth themselves, and on the three held-out synthetic
-                       # sets (545 targets) the searches add nothing (chosen approx. AR_MSSD 0.434 with both, 0.436
-                       # without); on real photos the verification's depth peak is 4 % off even at the true pose
-                       # (docs/lmo_cpu.md, 2026-12-24, third stop)
-  polish:              # the chosen pose's polish on sharper edges: its 4 narrow rounds, without its depth search
-    depth_search: 0.0
-  rgb:
-    prior_sigma: [0.3, 0.3, 0.3, 0.05, 0.05, 0.3]  # rotation (rad); the image position's shift (m at the box's
-                       # depth); depth (m) all but free, the box-derived depth being off by ~7 %: on the held-out sets
-                       # chosen 0.423 / 0.434 / 0.435 with a shift sigma of 0.02 / 0.05 / 0.1 (0.398 before the
-                       # prior charged the shift instead of camera x, y)
+                       # The rest are conf/refine's defaults, chosen on these held-out sets (docs/lmo_cpu.md, 2026-12-24,
+                       # third stop): the refinement's prior holds the image position (0.05 m at the depth) and leaves
+                       # the depth all but free (0.3 m), with no depth search by verification after it (chosen approx.
+                       # AR_MSSD over the three sets' 545 targets 0.398 -> 0.436); the chosen pose's polish keeps its
+                       # 4 narrow rounds on sharper edges.

@@ -4,8 +4,8 @@ mode: rgb
 verify: null             # rgb | rgbd | null (rgbd when there is depth)
 keep_input: true         # score the input poses too; keep a refined pose only where it scores as well
 rescore: false           # score each detection by network score x its chosen pose's verification score
-depth_search: 0.15       # after rgb refinement, scale each pose's depth by 1 +- this (along its ray) to the
-depth_step: 0.01         # best-verified factor, depth_step apart; 0 = off (synthetic LM-O: AR_MSSD 0.343 -> 0.392)
+depth_search: 0.0        # after rgb refinement, scale each pose's depth by 1 +- this (along its ray) to the
+depth_step: 0.01         # best-verified factor, depth_step apart; 0 = off: the refinement finds depth (rgb.prior_sigma)
 preselect: 0             # refine only the k best-verified hypotheses of each pool (0 = all): a wide pool, cheaply
 preselect_depth_step: 0.05  # their verification at the best depth of 1 +- depth_search in these steps
 edge_sigma: 1.0
@@ -27,7 +27,7 @@ rgb:                     # contour-to-edge alignment
   min_abs_cos: 0.95
   robust_scale: [12.0, 3.0]
   min_correspondences: 20
-  prior_sigma: [0.3, 0.3, 0.3, 0.02, 0.02, 0.03]
+  prior_sigma: [0.3, 0.3, 0.3, 0.05, 0.05, 0.3]  # rotation (rad), image shift (m at the depth), depth (m)
 rgbd:                    # projective point-to-plane ICP
   n_rounds: 4
   n_iters: 10
@@ -37,7 +37,7 @@ scores:                  # verification
   full_magnitude: 0.05
   max_depth_gap: 0.02
 polish:                  # rgb: a last polish of each chosen pose on sharper edges (held-out synthetic LM-O: chosen
-  depth_search: 0.08     # AR_MSSD 0.312 -> 0.362); its depth scaled by the best-verified factor in 1 +- this (0 = off) ...
+  depth_search: 0.0      # AR_MSSD 0.312 -> 0.362); its depth scaled by the best-verified factor in 1 +- this (0 = off) ...
   depth_step: 0.005
   edge_sigma: 0.5
   full_magnitude: 0.2

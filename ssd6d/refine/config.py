@@ -32,7 +32,11 @@ class RgbRefineConfig:
     from the input pose (omega (rad) x, y, z in camera axes; the image position's shift x, y as metres at the
     input depth; the depth change, m; ``robust_lm.pose_deviation``) or None: depth is what a contour
     constrains least, and without a prior a hypothesis in clutter can drift to a far, small pose
-    whose outline finds edges anywhere. Suits starting errors of ~15 deg / 3 cm.
+    whose outline finds edges anywhere. The defaults hold the image position (5 cm at the depth, ~30 px at
+    LM-O's 1 m) and leave the depth all but free (0.3 m): a box's depth is off by ~7 %, and the contours find
+    it once moving along the viewing ray costs nothing else (held-out synthetic scenes, chosen approx. AR_MSSD:
+    LM-O's three sets 0.398 -> 0.436, the demo's selection set 0.679 -> 0.705, with the depth searches off;
+    docs/lmo_cpu.md, 2026-12-24). Starts within ~3 cm of the depth suit a tighter depth sigma (0.03).
     """
 
     n_rounds: int = 8
@@ -42,7 +46,7 @@ class RgbRefineConfig:
     min_abs_cos: float = 0.95
     robust_scale: tuple[float, float] = (12.0, 3.0)
     min_correspondences: int = 20
-    prior_sigma: tuple[float, ...] | None = (0.3, 0.3, 0.3, 0.02, 0.02, 0.03)
+    prior_sigma: tuple[float, ...] | None = (0.3, 0.3, 0.3, 0.05, 0.05, 0.3)
 
 
 @dataclass(frozen=True)
@@ -75,7 +79,7 @@ class PolishConfig:
     """A last polish of each detection's chosen pose (RGB mode), on the scene's edges at the sharper Gaussian
     sigma ``edge_sigma`` (pixels), verified with magnitude counted fully from ``full_magnitude``. First its depth:
     its translation is scaled along its ray by every factor in 1 +- depth_search, depth_step apart, to the one
-    that verifies best (0: off). Then ``n_rounds`` rounds of the RGB refinement (``refine.rgb``'s other settings)
+    that verifies best (0: off, the default since the refinement finds depth itself). Then ``n_rounds`` rounds of the RGB refinement (``refine.rgb``'s other settings)
     with the narrower search_radius and robust_scale (first, last round); the refined pose is kept where it
     verifies at least as well (0 rounds: none). The pool's search runs on edges smooth enough to rank 36 poses
     against each other; once one is chosen, sharper edges place its outline, and so its depth, more closely.
@@ -84,9 +88,11 @@ class PolishConfig:
     full_magnitude 0.2: 0.348 / 0.378 (sigma 1.0: 0.326 / 0.374 at +-5 %, sigma 2.0: 0.311 / 0.367); then 4
     rounds within (6, 3) px, robust scale (3, 1.5): 0.362 / 0.404 (3 rounds within (4, 2): 0.358 / 0.396), the
     defaults. On the 20 real frames (measured after the choice) chosen 0.136 -> 0.165, BOP AR_MSSD 0.130 -> 0.165;
-    on the demo's held-out scenes BOP AR 59.5 -> 62.3."""
+    on the demo's held-out scenes BOP AR 59.5 -> 62.3. Since the refinement's prior lets a pose move along its
+    ray at the cost of depth only (``RgbRefineConfig.prior_sigma``), the depth search adds nothing on those
+    sets and is off."""
 
-    depth_search: float = 0.08
+    depth_search: float = 0.0
     depth_step: float = 0.005
     edge_sigma: float = 0.5
     full_magnitude: float = 0.2
@@ -114,9 +120,9 @@ class RefineConfig:
     explains the image ranks first; BOP keeps the best-scored estimates of each object). depth_search,
     depth_step: after RGB refinement, each hypothesis's translation is scaled along its viewing ray (its image
     position kept) by every factor in 1 +- depth_search, depth_step apart, and keeps the one that verifies
-    best (0: off; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes). A contour pins depth
-    down least of all, and the verification score, sharp at the true outline, resolves it better than the
-    refinement's edge search does. preselect: refine only the k best-verified hypotheses of each pool
+    best (0: off, the default; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes when the
+    refinement's prior held the depth back, and adds nothing since: on real photos the verification's depth
+    peak lies ~4 % off even at the true pose, docs/lmo_cpu.md). preselect: refine only the k best-verified hypotheses of each pool
     (0: all of them), each verified as it is at the best of a coarse depth search (1 +- depth_search in
     preselect_depth_step steps): scoring is cheap and refining is not, so a wide pool (every in-plane bin,
     more views) is searched for the price of a narrow one (on 40 held-out synthetic LM-O scenes, the shipped
@@ -130,7 +136,7 @@ class RefineConfig:
     verify: str | None = None
     keep_input: bool = True
     rescore: bool = False
-    depth_search: float = 0.15
+    depth_search: float = 0.0
     depth_step: float = 0.01
     preselect: int = 0
     preselect_depth_step: float = 0.05

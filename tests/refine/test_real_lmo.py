@@ -10,7 +10,7 @@ from refine.refine_scenes import perturb
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.eval.pose import add, rotation_error_deg, translation_error
 from ssd6d.refine import RefineConfig, TemplateConfig, Templates, refine_and_select, refine_rgb
-from ssd6d.refine.config import PolishConfig
+from ssd6d.refine.config import PolishConfig, RgbRefineConfig
 
 
 def summary(name, R, t, frames_gt, models):
@@ -29,7 +29,9 @@ def summary(name, R, t, frames_gt, models):
     return recall, add_error
 
 
-GUARD_ONLY = RefineConfig(mode="rgb", depth_search=0.0, polish=PolishConfig(depth_search=0.0, n_rounds=0))
+# starts 1-3 cm off: a 3 cm depth prior (and 2 cm of image shift), not the defaults' all but free depth for box starts
+GUARD_ONLY = RefineConfig(mode="rgb", depth_search=0.0, polish=PolishConfig(depth_search=0.0, n_rounds=0),
+                          rgb=RgbRefineConfig(prior_sigma=(0.3, 0.3, 0.3, 0.02, 0.02, 0.03)))
 
 
 @pytest.mark.slow
@@ -45,7 +47,7 @@ def test_real_lmo_refinement_figure(lmo_dir):
         tg = np.stack([g.t for g in frame.instances])
         R0, t0 = zip(*(perturb(rng, g.R, g.t, 1) for g in frame.instances))
         R0, t0 = np.concatenate(R0), np.concatenate(t0)
-        result = refine_rgb(image, frame.K, R0, t0, ids, templates)
+        result = refine_rgb(image, frame.K, R0, t0, ids, templates, GUARD_ONLY.rgb)
         # the guard alone: the verification-driven depth searches (on by default, chosen on synthetic scenes)
         # scatter the depth on these real frames from starts 1-3 cm off (2026-12-24: ADD recall 0.316 with both,
         # 0.310 without the +-15 % search, 0.222 without the polish, 0.481 without either; median |dz| 17-25 mm
