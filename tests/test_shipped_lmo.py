@@ -24,9 +24,10 @@ from ssd6d.refine import RefineConfig
 # 2026-12-24, retrained with the box correction from a branch of its own: rgb 0.611 / 0.320 / 0.189, none
 # 0.579 / 0.171 / 0.018 (the network's top hypothesis fell on these frames, not on the held-out synthetic ones);
 # with the box fit reading box sides at the image's edge as cut there (same day): rgb 0.607 / 0.320 / 0.189;
-# with the refinement's prior along the viewing ray and the depth searches off (same day): 0.610 / 0.317 / 0.206
+# with the refinement's prior along the viewing ray and the depth searches off (same day): 0.610 / 0.317 / 0.206;
+# and its rotation sigma 1 rad instead of 0.3: 0.603 / 0.359 / 0.240
 FLOORS = {"none": {"F1": 0.55, "AR_MSPD": 0.15, "AR_MSSD": 0.012},
-          "rgb": {"F1": 0.58, "AR_MSPD": 0.29, "AR_MSSD": 0.190}}
+          "rgb": {"F1": 0.58, "AR_MSPD": 0.33, "AR_MSSD": 0.220}}
 
 
 def test_shipped_checkpoint_is_self_contained_and_small():
@@ -37,7 +38,7 @@ def test_shipped_checkpoint_is_self_contained_and_small():
     decoder = payload["extra"]["inference"]["decoder"]
     assert (decoder["score_threshold"], decoder["max_per_class"], decoder["top_k"]) == (0.1, 2, 20)
     refine = payload["extra"]["inference"]["refine"]
-    assert tuple(refine["rgb"]["prior_sigma"]) == (0.3, 0.3, 0.3, 0.05, 0.05, 0.3) and refine["rescore"]
+    assert tuple(refine["rgb"]["prior_sigma"]) == (1.0, 1.0, 1.0, 0.05, 0.05, 0.3) and refine["rescore"]
     assert refine["depth_search"] == 0.0 and refine["polish"]["depth_search"] == 0.0 and refine["polish"]["n_rounds"] == 4
     assert [entry["name"] for entry in payload["objects"]] == ["ape", "can", "cat", "driller", "duck", "eggbox",
                                                                 "glue", "holepuncher"]

@@ -82,7 +82,7 @@ refine:                # the test stage's refinement (conf/refine/), stored in t
   rescore: true        # detections scored by network score x their pose's verification: on the same synthetic
                        # scenes AR_MSSD 0.331 -> 0.343, AR_MSPD 0.577 -> 0.588, detection F1 0.886 -> 0.884
                        # The rest are conf/refine's defaults, chosen on these held-out sets (docs/lmo_cpu.md, 2026-12-24,
-                       # third stop): the refinement's prior holds the image position (0.05 m at the depth) and leaves
-                       # the depth all but free (0.3 m), with no depth search by verification after it (chosen approx.
-                       # AR_MSSD over the three sets' 545 targets 0.398 -> 0.436); the chosen pose's polish keeps its
-                       # 4 narrow rounds on sharper edges.
+                       # third stop): the refinement's prior leaves the rotation free (1 rad), holds the image position
+                       # (0.05 m at the depth) and leaves the depth all but free (0.3 m), with no depth search by
+                       # verification after it (chosen approx. AR_MSSD over the three sets' 545 targets 0.398 -> 0.491);
+                       # the chosen pose's polish keeps its 4 narrow rounds on sharper edges.

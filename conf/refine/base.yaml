@@ -27,7 +27,7 @@ rgb:                     # contour-to-edge alignment
   min_abs_cos: 0.95
   robust_scale: [12.0, 3.0]
   min_correspondences: 20
-  prior_sigma: [0.3, 0.3, 0.3, 0.05, 0.05, 0.3]  # rotation (rad), image shift (m at the depth), depth (m)
+  prior_sigma: [1.0, 1.0, 1.0, 0.05, 0.05, 0.3]  # rotation (rad), image shift (m at the depth), depth (m)
 rgbd:                    # projective point-to-plane ICP
   n_rounds: 4
   n_iters: 10

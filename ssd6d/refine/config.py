@@ -32,11 +32,13 @@ class RgbRefineConfig:
     from the input pose (omega (rad) x, y, z in camera axes; the image position's shift x, y as metres at the
     input depth; the depth change, m; ``robust_lm.pose_deviation``) or None: depth is what a contour
     constrains least, and without a prior a hypothesis in clutter can drift to a far, small pose
-    whose outline finds edges anywhere. The defaults hold the image position (5 cm at the depth, ~30 px at
-    LM-O's 1 m) and leave the depth all but free (0.3 m): a box's depth is off by ~7 %, and the contours find
+    whose outline finds edges anywhere. The defaults leave the rotation free (1 rad: the pool's hypotheses are
+    up to a bin and a view cell off; 0.3 rad held them back, 0.1 rad far more, 3 rad lost a little), hold the
+    image position (5 cm at the depth, ~30 px at LM-O's 1 m) and leave the depth all but free (0.3 m): a box's depth is off by ~7 %, and the contours find
     it once moving along the viewing ray costs nothing else (held-out synthetic scenes, chosen approx. AR_MSSD:
-    LM-O's three sets 0.398 -> 0.436, the demo's selection set 0.679 -> 0.705, with the depth searches off;
-    docs/lmo_cpu.md, 2026-12-24). Starts within ~3 cm of the depth suit a tighter depth sigma (0.03).
+    LM-O's three sets 0.398 -> 0.436, 0.491 with the free rotation; the demo's selection set 0.679 -> 0.705,
+    0.736; with the depth searches off; docs/lmo_cpu.md, 2026-12-24). Starts within ~15 deg and ~3 cm of the truth
+    (tracking, the tests' perturbed poses) suit the tighter (0.3, 0.3, 0.3, 0.02, 0.02, 0.03).
     """
 
     n_rounds: int = 8
@@ -46,7 +48,7 @@ class RgbRefineConfig:
     min_abs_cos: float = 0.95
     robust_scale: tuple[float, float] = (12.0, 3.0)
     min_correspondences: int = 20
-    prior_sigma: tuple[float, ...] | None = (0.3, 0.3, 0.3, 0.05, 0.05, 0.3)
+    prior_sigma: tuple[float, ...] | None = (1.0, 1.0, 1.0, 0.05, 0.05, 0.3)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import torch
 from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
-from ssd6d.refine.config import PolishConfig
+from ssd6d.refine.config import PolishConfig, RgbRefineConfig
 from ssd6d.refine.edges import image_edges
 from ssd6d.refine.select import best_verified_depth, depth_factors, polished
 from ssd6d.refine.verify import verify_rgb
@@ -150,8 +150,12 @@ def test_the_polish_brings_the_chosen_pose_closer_and_moves_nothing_else(make_sc
     torch.testing.assert_close(found_t / found_t[:, 2:], t / t[:, 2:])
     R0, t0 = perturb(rng, scene.R, scene.t, 3)
     pools = (torch.as_tensor(R0)[None], torch.as_tensor(t0 * 1.04)[None])
-    plain, last = (refine_and_select(scene.image, K, *pools, [9], refine_templates, RefineConfig(mode="rgb", polish=p))
-                   for p in (NO_POLISH, PolishConfig()))
+    # starts near the truth, a prior that tight, and the polish with its depth search: the pool's refinement then
+    # leaves the depth to it (the defaults' free rotation and depth refine this pool as close as the polish gets)
+    near_truth = RgbRefineConfig(prior_sigma=(0.3, 0.3, 0.3, 0.02, 0.02, 0.03))
+    plain, last = (refine_and_select(scene.image, K, *pools, [9], refine_templates,
+                                     RefineConfig(mode="rgb", rgb=near_truth, polish=p))
+                   for p in (NO_POLISH, PolishConfig(depth_search=0.08)))
     chosen = int(plain.index[0])
     assert int(last.index[0]) == chosen and torch.equal(last.score, plain.score)
     others = [k for k in range(3) if k != chosen]
