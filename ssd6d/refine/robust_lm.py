@@ -57,8 +57,8 @@ def robust_lm(
     residual_fn(R (N, 3, 3), t (N, 3), *data) -> (N, M) residuals, row n depending on hypothesis n only;
     finite for every input (invalid entries are masked by ``valid`` (N, M) bool). scale: Geman-McClure
     sigma, in the residual's unit. prior: optional ``(R_ref (N, 3, 3), t_ref (N, 3), sigma (6,))``, a
-    Gaussian prior on the deviation from a reference pose (``pose_deviation``: rotation, image shift, depth), weighted so that a
-    deviation of one sigma in one coordinate costs as much as every valid residual being off by one unit
+    Gaussian prior on the deviation from a reference pose (``pose_deviation``: rotation, image shift, depth),
+    weighted so that a deviation of one sigma in one coordinate costs as much as every valid residual being off by one unit
     (one pixel for contours). jacobian_fn(R, t, *data) -> (J (N, M, 6), r (N, M)): the residuals' Jacobian
     with respect to the update (omega, v) at zero, as ``residual_fn`` differentiated under the first-order update
     ``R -> (I + [omega]x) R``, ``t -> t + v`` (None: forward-mode AD). Returns (R, t, residuals (N, M)) at the
@@ -95,10 +95,12 @@ def robust_lm(
     for _ in range(n_iters if n else 0):
         J, r = jacobian_fn(R, t, *data)  # (N, M, 6), (N, M)
         w = geman_mcclure_weight(r.square(), scale) * valid
-        # The prior's Jacobian: ~identity in omega near the reference, exact in v (``deviation_jacobian``).
-        J_prior = deviation_jacobian(t, t_ref) if prior is not None else torch.eye(6, dtype=R.dtype).expand(n, 6, 6)
-        A = torch.einsum("nmi,nm,nmj->nij", J, w, J) + torch.einsum("nki,nk,nkj->nij", J_prior, precision, J_prior)
-        b = torch.einsum("nmi,nm->ni", J, w * r) + torch.einsum("nki,nk->ni", J_prior, precision * deviation(R, t))
+        A = torch.einsum("nmi,nm,nmj->nij", J, w, J)
+        b = torch.einsum("nmi,nm->ni", J, w * r)
+        if prior is not None:  # its Jacobian: ~identity in omega near the reference, exact in v
+            J_prior = deviation_jacobian(t, t_ref)
+            A = A + torch.einsum("nki,nk,nkj->nij", J_prior, precision, J_prior)
+            b = b + torch.einsum("nki,nk->ni", J_prior, precision * deviation(R, t))
         diag = A.diagonal(dim1=1, dim2=2)
         ridge = RIDGE * diag.mean(1, keepdim=True) + 1e-30
         system = A + torch.diag_embed(lam[:, None] * diag + ridge)

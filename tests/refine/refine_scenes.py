@@ -82,6 +82,11 @@ class SceneMaker:
         return torch.from_numpy(render.depth)
 
 
+# A refinement prior as tight as ``perturb``'s starts (the defaults leave rotation and depth free for the pool's
+# box-derived starts; from these starts they improve 75 % of test_contour's cases, this prior 80 % or more).
+NEAR_TRUTH_PRIOR = (0.3, 0.3, 0.3, 0.02, 0.02, 0.03)
+
+
 def perturb(rng: np.random.Generator, R: np.ndarray, t: np.ndarray, count: int):
     """``count`` poses rotated 5-15 deg about random axes (through the object origin) and shifted 1-3 cm
     in random directions: R (count, 3, 3), t (count, 3)."""

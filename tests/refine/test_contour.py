@@ -3,15 +3,13 @@
 import numpy as np
 import pytest
 import torch
-from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, K, perturb
+from refine.refine_scenes import HEIGHT, NEAR_TRUTH_PRIOR, OBJ_IDS, WIDTH, K, perturb
 
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineStatus, refine_rgb
 from ssd6d.refine.config import RgbRefineConfig
 
-# perturb()'s starts are 5-15 deg and 1-3 cm off the truth: a prior that tight (the defaults leave rotation and depth
-# free for the pool's box-derived starts; from these starts they improve 75 % of the cases, this prior 80 % or more)
-NEAR_TRUTH = RgbRefineConfig(prior_sigma=(0.3, 0.3, 0.3, 0.02, 0.02, 0.03))
+NEAR_TRUTH = RgbRefineConfig(prior_sigma=NEAR_TRUTH_PRIOR)  # perturb()'s starts: 5-15 deg, 1-3 cm off
 
 
 def refine_cases(make_scene, templates, models, seed: int, n_scenes: int, per_scene: int):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from refine.refine_scenes import perturb
+from refine.refine_scenes import NEAR_TRUTH_PRIOR, perturb
 from ssd6d.data.bop import load_frames, load_models
 from ssd6d.eval.pose import add, rotation_error_deg, translation_error
 from ssd6d.refine import RefineConfig, TemplateConfig, Templates, refine_and_select, refine_rgb
@@ -29,9 +29,9 @@ def summary(name, R, t, frames_gt, models):
     return recall, add_error
 
 
-# starts 1-3 cm off: a 3 cm depth prior (and 2 cm of image shift), not the defaults' all but free depth for box starts
+# perturb()'s starts (1-3 cm off): its tight prior, not the defaults' free rotation and depth for box starts
 GUARD_ONLY = RefineConfig(mode="rgb", depth_search=0.0, polish=PolishConfig(depth_search=0.0, n_rounds=0),
-                          rgb=RgbRefineConfig(prior_sigma=(0.3, 0.3, 0.3, 0.02, 0.02, 0.03)))
+                          rgb=RgbRefineConfig(prior_sigma=NEAR_TRUTH_PRIOR))
 
 
 @pytest.mark.slow

@@ -120,6 +120,6 @@ def test_a_tight_image_shift_prior_lets_an_off_axis_pose_move_along_its_ray():
     valid = torch.ones(n, m, dtype=torch.bool)
     t0 = t_true * 1.08
     sigma = torch.tensor([0.3, 0.3, 0.3, 0.002, 0.002, 0.3], dtype=torch.float64)
-    R, t, _ = robust_lm(residual, R_true, t0, (X, target, normal), valid, scale=3.0, n_iters=20,
+    _, t, _ = robust_lm(residual, R_true, t0, (X, target, normal), valid, scale=3.0, n_iters=20,
                         prior=(R_true, t0, sigma))
     assert ((t[:, 2] / t_true[:, 2]) - 1).abs().max() < 0.01, t / t_true

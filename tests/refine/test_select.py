@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from refine.refine_scenes import HEIGHT, WIDTH, K, perturb
+from refine.refine_scenes import HEIGHT, NEAR_TRUTH_PRIOR, WIDTH, K, perturb
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineConfig, RefineStatus, refine_and_select
 from ssd6d.refine.config import PolishConfig, RgbRefineConfig
@@ -152,7 +152,7 @@ def test_the_polish_brings_the_chosen_pose_closer_and_moves_nothing_else(make_sc
     pools = (torch.as_tensor(R0)[None], torch.as_tensor(t0 * 1.04)[None])
     # starts near the truth, a prior that tight, and the polish with its depth search: the pool's refinement then
     # leaves the depth to it (the defaults' free rotation and depth refine this pool as close as the polish gets)
-    near_truth = RgbRefineConfig(prior_sigma=(0.3, 0.3, 0.3, 0.02, 0.02, 0.03))
+    near_truth = RgbRefineConfig(prior_sigma=NEAR_TRUTH_PRIOR)
     plain, last = (refine_and_select(scene.image, K, *pools, [9], refine_templates,
                                      RefineConfig(mode="rgb", rgb=near_truth, polish=p))
                    for p in (NO_POLISH, PolishConfig(depth_search=0.08)))
