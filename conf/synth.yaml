@@ -37,6 +37,8 @@ scene:
   max_distractors: 0     # 0..N textured clutter shapes per scene (unlabelled; they occlude and are occluded)
   distractor_size: [0.04, 0.15]   # their largest side, metres
   photometric: false     # the training's photometric augmentation (conf/augment/photometric's defaults)
+  outline_noise: 0.0     # px: the image warped by a smooth random field of this std per axis, so that outlines are
+  outline_noise_scale: 32.0  # not pixel-exact, as on real photos; drawn this many px apart (SceneConfig)
 
 hydra:
   run:

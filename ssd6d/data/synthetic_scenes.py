@@ -83,10 +83,19 @@ class SceneConfig:
     max_distractors: int = 0
     distractor_size: tuple[float, float] = (0.04, 0.15)
     photometric: bool = False  # the training's photometric augmentation on each image (seeded per scene)
+    # Outlines that are not pixel-exact, as on real photos (where a mesh's outline at its ground-truth pose lies a
+    # median 1.6 px from the image's edges, against 0.4 px on renders): the image is warped by a smooth random
+    # displacement field of this standard deviation per axis (pixels), interpolated from draws outline_noise_scale
+    # pixels apart, so no rigid pose aligns an outline exactly. The labels are those of the unwarped render.
+    outline_noise: float = 0.0
+    outline_noise_scale: float = 32.0
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
         check_clustering(self.cluster_p, self.cluster_spread)
+        if self.outline_noise < 0 or self.outline_noise_scale < 1:
+            raise ValueError(f"need outline_noise >= 0 and outline_noise_scale >= 1 pixel, got {self.outline_noise}, "
+                             f"{self.outline_noise_scale}")
         lo, hi = self.distractor_size
         if self.max_distractors < 0 or not 0 < lo <= hi:
             raise ValueError(f"need max_distractors >= 0 and 0 < distractor_size[0] <= [1] metres, got "
@@ -192,6 +201,20 @@ def distractor_meshes(count: int, size_range: tuple[float, float], seed: int = 0
     return meshes
 
 
+def smoothly_warped(rng: np.random.Generator, image: np.ndarray, sigma: float, scale: float) -> np.ndarray:
+    """``image`` (H, W, C) resampled (bilinear) at each pixel moved by a smooth random displacement: per axis a
+    normal of ``sigma`` pixels, interpolated (cubic) from independent draws ``scale`` pixels apart."""
+    from scipy.ndimage import map_coordinates, zoom
+
+    h, w = image.shape[:2]
+    coarse = rng.standard_normal((2, int(np.ceil(h / scale)) + 3, int(np.ceil(w / scale)) + 3))
+    field = np.stack([zoom(c, scale, order=3)[:h, :w] for c in coarse])
+    field *= sigma / field.reshape(2, -1).std(1)[:, None, None]
+    grid = np.mgrid[:h, :w].astype(np.float64) + field
+    return np.stack([map_coordinates(image[..., c].astype(np.float64), grid, order=1, mode="nearest")
+                     for c in range(image.shape[2])], axis=-1)
+
+
 def _box_of_mask(mask: np.ndarray) -> np.ndarray:
     """Tight xyxy box (4,) float64 of a boolean (H, W) mask (``ssd6d.geometry.boxes.boxes_of_masks``); a kept
     instance always has pixels, so an empty mask is a bug: ValueError."""
@@ -293,6 +316,9 @@ class SceneGenerator:
                               np.zeros((cfg.height, cfg.width), np.float32), self.K, ())
         foreground = result.depth > 0
         rgb = np.where(foreground[..., None], np.clip(result.rgb * 255 + 0.5, 0, 255), background)
+        if cfg.outline_noise:  # a stream of its own: the scene's other draws stay those of the unwarped stream
+            rgb = smoothly_warped(np.random.default_rng([seed, index, 1]), rgb, cfg.outline_noise,
+                                  cfg.outline_noise_scale)
         rgb = self._photometric_jitter(rng, rgb.astype(np.uint8))
         instances = tuple(
             GtInstance(

@@ -21,7 +21,7 @@ from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_frames, load_models, object_model_from_mesh
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, collate_detection
 from ssd6d.data.synthetic_dataset import write_synthetic_dataset
-from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator, sample_poses, scaled_kinect_K
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator, sample_poses, scaled_kinect_K, smoothly_warped
 from ssd6d.geometry.camera import box_from_points, project_points
 from ssd6d.geometry.rotation import geodesic_angle, nearest_view_inplane, ray_relative_rotation
 from ssd6d.geometry.views import ViewConfig
@@ -291,6 +291,30 @@ def test_photometric_scenes_are_jittered_deterministically(generator):
     torch.manual_seed(7)
     jittered.generate(4, 2)
     torch.testing.assert_close(torch.rand(3), before)  # torch's global generator is left as it was
+
+
+def test_smooth_warp_moves_pixels_by_its_sigma_and_keeps_neighbours_together():
+    rows, cols = np.mgrid[:240, :320].astype(np.float64)
+    ramps = np.stack([rows, cols], axis=-1)  # each pixel's value is its own position: the warp shows as value - position
+    moved = (smoothly_warped(np.random.default_rng(0), ramps, 2.0, 32.0) - ramps)[16:-16, 16:-16]  # away from clamping
+    np.testing.assert_allclose(moved.reshape(-1, 2).std(0), 2.0, rtol=0.15)
+    assert np.abs(moved.reshape(-1, 2).mean(0)).max() < 0.6
+    neighbours = np.corrcoef(moved[:, :-4, 1].ravel(), moved[:, 4:, 1].ravel())[0, 1]
+    far = np.corrcoef(moved[:, :-96, 1].ravel(), moved[:, 96:, 1].ravel())[0, 1]
+    assert neighbours > 0.9 and abs(far) < 0.3  # smooth over a few pixels, independent across an object
+
+
+def test_outline_noise_warps_only_the_image(generator):
+    noisy = SceneGenerator(toy_models(), SceneConfig(**{**CONFIG.__dict__, "outline_noise": 1.5,
+                                                         "outline_noise_scale": 8.0}))
+    a, b, plain = noisy.generate(4, 1), noisy.generate(4, 1), generator.generate(4, 1)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    assert np.abs(a.rgb.astype(int) - plain.rgb).mean() > 0.5
+    np.testing.assert_array_equal(a.depth, plain.depth)  # the geometry and labels are the unwarped render's
+    assert [(i.obj_id, i.bbox_obj.tolist()) for i in a.instances] == [(i.obj_id, i.bbox_obj.tolist())
+                                                                        for i in plain.instances]
+    with pytest.raises(ValueError, match="outline_noise"):
+        SceneConfig(outline_noise=-1.0)
 
 
 def test_distractor_settings_are_checked():
