@@ -38,7 +38,7 @@ scene:
   distractor_size: [0.04, 0.15]   # their largest side, metres
   photometric: false     # the training's photometric augmentation (conf/augment/photometric's defaults)
   outline_noise: 0.0     # px: the image warped by a smooth random field of this std per axis, so that outlines are
-  outline_noise_scale: 32.0  # not pixel-exact, as on real photos; drawn this many px apart (SceneConfig)
+  outline_noise_scale: 96.0  # not pixel-exact, as on real photos; drawn this many px apart (SceneConfig)
 
 hydra:
   run:

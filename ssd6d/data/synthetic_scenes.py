@@ -9,7 +9,7 @@ the binned range; the centre lies anywhere in the image, the distance uniform in
 light over a random background crop; optionally (``max_distractors``) among textured clutter shapes that hide the
 objects and are hidden by them, and (``photometric``) under the training's photometric randomization
 (``ssd6d.data.augment.PhotometricAugment``: colour shifts, gamma, blur, noise, JPEG), so that held-out scenes
-are not judged on clean renders. Every kept instance carries its full and visible boxes (xyxy pixels)
+are not judged on clean renders, and (``outline_noise``) smoothly warped, so that no outline is pixel-exact. Every kept instance carries its full and visible boxes (xyxy pixels)
 and its visible fraction; instances below ``min_visib_fract`` are dropped and the scene is rendered again
 without them, so no unlabelled object is left in the image.
 
@@ -88,7 +88,7 @@ class SceneConfig:
     # displacement field of this standard deviation per axis (pixels), interpolated from draws outline_noise_scale
     # pixels apart, so no rigid pose aligns an outline exactly. The labels are those of the unwarped render.
     outline_noise: float = 0.0
-    outline_noise_scale: float = 32.0
+    outline_noise_scale: float = 96.0
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
