@@ -39,7 +39,8 @@ def test_shipped_checkpoint_is_self_contained_and_small():
     assert (decoder["score_threshold"], decoder["max_per_class"], decoder["top_k"]) == (0.1, 2, 20)
     refine = payload["extra"]["inference"]["refine"]
     assert tuple(refine["rgb"]["prior_sigma"]) == (1.0, 1.0, 1.0, 0.05, 0.05, 0.3) and refine["rescore"]
-    assert refine["depth_search"] == 0.0 and refine["polish"]["depth_search"] == 0.0 and refine["polish"]["n_rounds"] == 4
+    assert refine["depth_search"] == 0.0 and refine["polish"]["depth_search"] == 0.0
+    assert refine["polish"]["n_rounds"] == 4
     assert [entry["name"] for entry in payload["objects"]] == ["ape", "can", "cat", "driller", "duck", "eggbox",
                                                                 "glue", "holepuncher"]
 

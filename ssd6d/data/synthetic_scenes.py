@@ -9,9 +9,10 @@ the binned range; the centre lies anywhere in the image, the distance uniform in
 light over a random background crop; optionally (``max_distractors``) among textured clutter shapes that hide the
 objects and are hidden by them, and (``photometric``) under the training's photometric randomization
 (``ssd6d.data.augment.PhotometricAugment``: colour shifts, gamma, blur, noise, JPEG), so that held-out scenes
-are not judged on clean renders, and (``outline_noise``) smoothly warped, so that no outline is pixel-exact. Every kept instance carries its full and visible boxes (xyxy pixels)
-and its visible fraction; instances below ``min_visib_fract`` are dropped and the scene is rendered again
-without them, so no unlabelled object is left in the image.
+are not judged on clean renders, and (``outline_noise``) smoothly warped, so that no outline is pixel-exact. Every
+kept instance carries its full and visible boxes (xyxy pixels) and its visible fraction; instances below
+``min_visib_fract`` are dropped and the scene is rendered again without them, so no unlabelled object is left in
+the image.
 
 A scene is a pure function of ``(seed, index)``: the generator is deterministic and parallel workers
 never need to coordinate. Scenes are made here and used in memory (training's online and validation renders);
@@ -84,7 +85,7 @@ class SceneConfig:
     distractor_size: tuple[float, float] = (0.04, 0.15)
     photometric: bool = False  # the training's photometric augmentation on each image (seeded per scene)
     # Outlines that are not pixel-exact, as on real photos (where a mesh's outline at its ground-truth pose lies a
-    # median 1.6 px from the image's edges, against 0.4 px on renders): the image is warped by a smooth random
+    # median 1.6 px from the image's edges, against 0.3 px on renders): the image is warped by a smooth random
     # displacement field of this standard deviation per axis (pixels), interpolated from draws outline_noise_scale
     # pixels apart, so no rigid pose aligns an outline exactly. The labels are those of the unwarped render.
     outline_noise: float = 0.0

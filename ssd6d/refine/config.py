@@ -32,13 +32,14 @@ class RgbRefineConfig:
     from the input pose (omega (rad) x, y, z in camera axes; the image position's shift x, y as metres at the
     input depth; the depth change, m; ``robust_lm.pose_deviation``) or None: depth is what a contour
     constrains least, and without a prior a hypothesis in clutter can drift to a far, small pose
-    whose outline finds edges anywhere. The defaults leave the rotation free (1 rad: the pool's hypotheses are
-    up to a bin and a view cell off; 0.3 rad held them back, 0.1 rad far more, 3 rad lost a little), hold the
-    image position (5 cm at the depth, ~30 px at LM-O's 1 m) and leave the depth all but free (0.3 m): a box's
-    depth is off by ~7 %, and the contours find it once moving along the viewing ray costs nothing else (held-out synthetic scenes, chosen approx. AR_MSSD:
-    LM-O's three sets 0.398 -> 0.436, 0.491 with the free rotation; the demo's selection set 0.679 -> 0.705,
-    0.736; with the depth searches off; docs/lmo_cpu.md, 2026-12-24). Starts within ~15 deg and ~3 cm of the
-    truth (tracking, the tests' perturbed poses) suit the tighter (0.3, 0.3, 0.3, 0.02, 0.02, 0.03).
+    whose outline finds edges anywhere. The defaults leave the rotation free (1 rad: the pool's hypotheses are up
+    to a bin and a view cell off; 0.3 rad held them back, 0.1 rad far more, 3 rad lost a little), hold the image
+    position (5 cm at the depth, ~30 px at LM-O's 1 m) and leave the depth all but free (0.3 m): a box's depth is
+    off by ~7 %, and the contours find it once moving along the viewing ray costs nothing else (held-out synthetic
+    scenes, chosen approx. AR_MSSD: LM-O's three sets 0.398 -> 0.436, 0.491 with the free rotation; the demo's
+    selection set 0.679 -> 0.705, 0.736; with the depth searches off; docs/lmo_cpu.md, 2026-12-24). Starts within
+    ~15 deg and ~3 cm of the truth (tracking, the tests' perturbed poses) suit the tighter
+    (0.3, 0.3, 0.3, 0.02, 0.02, 0.03).
     """
 
     n_rounds: int = 8
@@ -82,9 +83,10 @@ class PolishConfig:
     sigma ``edge_sigma`` (pixels), verified with magnitude counted fully from ``full_magnitude``. First its depth:
     its translation is scaled along its ray by every factor in 1 +- depth_search, depth_step apart, to the one
     that verifies best (0: off, the default since the refinement finds depth itself). Then ``n_rounds`` rounds
-    of the RGB refinement (``refine.rgb``'s other settings) with the narrower search_radius and robust_scale (first, last round); the refined pose is kept where it
-    verifies at least as well (0 rounds: none). The pool's search runs on edges smooth enough to rank 36 poses
-    against each other; once one is chosen, sharper edges place its outline, and so its depth, more closely.
+    of the RGB refinement (``refine.rgb``'s other settings) with the narrower search_radius and robust_scale
+    (first, last round); the refined pose is kept where it verifies at least as well (0 rounds: none). The
+    pool's search runs on edges smooth enough to rank 36 poses against each other; once one is chosen, sharper
+    edges place its outline, and so its depth, more closely.
     Chosen on held-out synthetic LM-O scenes (the shipped checkpoint's stored pools, approx. AR_MSSD of the
     chosen pose; cluttered / occluded sets): 0.312 / 0.344 without; depth +-8 % in 0.5 % steps at sigma 0.5,
     full_magnitude 0.2: 0.348 / 0.378 (sigma 1.0: 0.326 / 0.374 at +-5 %, sigma 2.0: 0.311 / 0.367); then 4
@@ -125,11 +127,11 @@ class RefineConfig:
     best (0: off, the default; +-15 % in 1 % steps was chosen on held-out synthetic LM-O scenes when the
     refinement's prior held the depth back, and adds nothing since: on real photos the verification's depth
     peak lies ~4 % off even at the true pose, docs/lmo_cpu.md). preselect: refine only the k best-verified
-    hypotheses of each pool (0: all of them), each verified as it is at the best of a coarse depth search (1 +- depth_search in
-    preselect_depth_step steps): scoring is cheap and refining is not, so a wide pool (every in-plane bin,
-    more views) is searched for the price of a narrow one (on 40 held-out synthetic LM-O scenes, the shipped
-    checkpoint's 25 x 7 pool with preselect 36 against its 12 x 3: chosen approx. AR_MSSD 0.385 against 0.380;
-    preselect 12: 0.344, a third of the refinement). edge_sigma:
+    hypotheses of each pool (0: all of them), each verified as it is at the best of a coarse depth search
+    (1 +- depth_search in preselect_depth_step steps): scoring is cheap and refining is not, so a wide pool
+    (every in-plane bin, more views) is searched for the price of a narrow one (on 40 held-out synthetic LM-O
+    scenes, the shipped checkpoint's 25 x 7 pool with preselect 36 against its 12 x 3: chosen approx. AR_MSSD
+    0.385 against 0.380; preselect 12: 0.344, a third of the refinement). edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
     more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
     rebuilt every time). polish: ``PolishConfig``, a last polish of the chosen poses."""

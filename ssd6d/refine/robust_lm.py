@@ -58,11 +58,11 @@ def robust_lm(
     finite for every input (invalid entries are masked by ``valid`` (N, M) bool). scale: Geman-McClure
     sigma, in the residual's unit. prior: optional ``(R_ref (N, 3, 3), t_ref (N, 3), sigma (6,))``, a
     Gaussian prior on the deviation from a reference pose (``pose_deviation``: rotation, image shift, depth),
-    weighted so that a deviation of one sigma in one coordinate costs as much as every valid residual being off by one unit
-    (one pixel for contours). jacobian_fn(R, t, *data) -> (J (N, M, 6), r (N, M)): the residuals' Jacobian
-    with respect to the update (omega, v) at zero, as ``residual_fn`` differentiated under the first-order update
-    ``R -> (I + [omega]x) R``, ``t -> t + v`` (None: forward-mode AD). Returns (R, t, residuals (N, M)) at the
-    final poses.
+    weighted so that a deviation of one sigma in one coordinate costs as much as every valid residual being off by
+    one unit (one pixel for contours). jacobian_fn(R, t, *data) -> (J (N, M, 6), r (N, M)): the residuals'
+    Jacobian with respect to the update (omega, v) at zero, as ``residual_fn`` differentiated under the
+    first-order update ``R -> (I + [omega]x) R``, ``t -> t + v`` (None: forward-mode AD). Returns (R, t,
+    residuals (N, M)) at the final poses.
     """
     n = len(R)
     precision = torch.zeros(n, 6, dtype=R.dtype)

@@ -295,7 +295,7 @@ def test_photometric_scenes_are_jittered_deterministically(generator):
 
 def test_smooth_warp_moves_pixels_by_its_sigma_and_keeps_neighbours_together():
     rows, cols = np.mgrid[:240, :320].astype(np.float64)
-    ramps = np.stack([rows, cols], axis=-1)  # each pixel's value is its own position: the warp shows as value - position
+    ramps = np.stack([rows, cols], axis=-1)  # each pixel holds its own position: the warp is value - position
     moved = (smoothly_warped(np.random.default_rng(0), ramps, 2.0, 32.0) - ramps)[16:-16, 16:-16]  # away from clamping
     np.testing.assert_allclose(moved.reshape(-1, 2).std(0), 2.0, rtol=0.15)
     assert np.abs(moved.reshape(-1, 2).mean(0)).max() < 0.6
