@@ -19,6 +19,11 @@ templates:               # per-view contour and surface samples of each mesh, re
   surface_points: 400
   max_depth_jump: 0.01
   seed: 0
+  interior_points: 0     # edge points inside the outline (colour, creases), for scores.interior_weight
+  interior_min_magnitude: 0.02
+  interior_margin: 3
+  interior_sigma: 1.0    # the interior edges' Gaussian scale on the template render, template pixels
+  interior_albedo: false # edges of the object's colours only (ambient light), not of its shading
 rgb:                     # contour-to-edge alignment
   n_rounds: 8
   n_iters: 4
@@ -36,6 +41,7 @@ rgbd:                    # projective point-to-plane ICP
 scores:                  # verification
   full_magnitude: 0.05
   max_depth_gap: 0.02
+  interior_weight: 0.0   # each interior edge point's weight in the RGB score against a contour point's 1
 polish:                  # rgb: a last polish of each chosen pose on sharper edges (held-out synthetic LM-O: chosen
   depth_search: 0.0      # AR_MSSD 0.312 -> 0.362); its depth scaled by the best-verified factor in 1 +- this (0 = off) ...
   depth_step: 0.005

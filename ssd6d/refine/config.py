@@ -71,10 +71,17 @@ class RgbdRefineConfig:
 class VerifyConfig:
     """Verification scores (``verify``). full_magnitude: edge magnitude that counts fully in the RGB score
     (0.05 is a ~15 % contrast step). max_depth_gap: metres; a surface point farther than this from the scene
-    depth does not agree in the RGB-D score."""
+    depth does not agree in the RGB-D score. interior_weight: in the RGB score, each of the template's interior
+    edge points (``TemplateConfig.interior_points``) counts this much against a contour point's 1 (0: the
+    outline alone)."""
 
     full_magnitude: float = 0.05
     max_depth_gap: float = 0.02
+    interior_weight: float = 0.0
+
+    def __post_init__(self):
+        if self.interior_weight < 0:
+            raise ValueError(f"interior_weight must be >= 0, got {self.interior_weight}")
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
-from ssd6d.refine.config import RefineConfig, VerifyConfig
+from ssd6d.refine.config import RefineConfig
 from ssd6d.refine.contour import refine_rgb
 from ssd6d.refine.edges import image_edges
 from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_depth, check_image
@@ -188,7 +188,7 @@ def polished(image: Tensor, K: Tensor, R: Tensor, t: Tensor, obj_ids: Sequence[i
     ray that verifies best on sharper edges, then a narrower RGB refinement kept where it verifies as well."""
     polish, obj_ids = config.polish, list(obj_ids)
     edges = image_edges(image, polish.edge_sigma)
-    verify = VerifyConfig(full_magnitude=polish.full_magnitude, max_depth_gap=config.scores.max_depth_gap)
+    verify = replace(config.scores, full_magnitude=polish.full_magnitude)
 
     def scores(R_: Tensor, t_: Tensor, factors: Tensor | None = None) -> Tensor:
         return verify_rgb(image, K, R_, t_, obj_ids, templates, verify, edges=edges, depth_factors=factors)

@@ -10,7 +10,12 @@ model frame:
 
 - ``contour``: M silhouette points at the sub-pixel edge, each with a ``tip`` one template pixel along the
   outward normal at the same depth (so that the 2D normal re-projects under any pose);
-- ``surface``: S visible surface points with their normals.
+- ``surface``: S visible surface points with their normals;
+- ``interior``: up to I points on edges inside the silhouette, kept ``interior_margin`` template pixels clear
+  of it: where the object's own colours change and where its shading under a light from the camera does
+  (creases, and the parts it hides of itself), each with a ``tip`` one template pixel along the edge's 2D
+  normal at the same depth, like the contour's. A real photo shows most of these edges too; two poses with
+  the same outline (an object seen from the front and from the back) mostly do not share them.
 
 A hypothesis uses the template of the direction nearest to its own; refinement re-selects it every round,
 which is the "re-render when the contour changes" rule at the cost of a dot product. Building renders
@@ -31,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 import trimesh
 from torch import Tensor
 
@@ -38,10 +44,12 @@ from ssd6d.geometry.camera import backproject_points
 from ssd6d.geometry.rotation import lookat_rotation
 from ssd6d.geometry.views import view_sphere
 from ssd6d.io import CACHE_DIR, cache_file, write_atomic
+from ssd6d.refine.edges import image_edges, sample_edge_map
 from ssd6d.refine.hypotheses import render_hypotheses
 from ssd6d.refine.silhouette import contour_samples, lift_to_model, sample_pixels
+from ssd6d.render.lights import LightSpec
 
-_CACHE_FORMAT = 1  # bump when the stored content or its computation changes
+_CACHE_FORMAT = 2  # bump when the stored content or its computation changes
 _CHUNK = 64  # views per batch of contour and normal computations while building
 
 
@@ -50,7 +58,13 @@ class TemplateConfig:
     """How templates are made. view_level: icosphere level of the directions (full sphere). size: side of
     the square crop, pixels; the object's diameter spans ``fill`` of it. contour_points, surface_points:
     samples kept per direction. max_depth_jump: metres; a surface sample whose 4-neighbours' depths differ more
-    straddles an occlusion boundary and is not kept (its normal is unreliable)."""
+    straddles an occlusion boundary and is not kept (its normal is unreliable). interior_points: edge samples
+    inside the silhouette per direction (0: none), on the render shaded by ``LightSpec()``'s light (with
+    ``interior_albedo``, lit by ambient light alone: the object's own colours, without the shading edges that
+    depend on the light) where its
+    edge magnitude (``edges.image_edges`` at ``interior_sigma`` template pixels: the object spans more pixels
+    here than in most scenes, so detail finer than a scene shows is smoothed away) is a local maximum across the
+    edge and at least ``interior_min_magnitude``, and at least ``interior_margin`` pixels inside the outline."""
 
     view_level: int = 3
     size: int = 192
@@ -59,12 +73,21 @@ class TemplateConfig:
     surface_points: int = 400
     max_depth_jump: float = 0.01
     seed: int = 0
+    interior_points: int = 0
+    interior_min_magnitude: float = 0.02
+    interior_margin: int = 3
+    interior_sigma: float = 1.0
+    interior_albedo: bool = False
 
     def __post_init__(self):
         if self.view_level < 0 or self.size < 16 or not 0 < self.fill <= 1:
             raise ValueError(f"need view_level >= 0, size >= 16 and 0 < fill <= 1, got {self}")
         if min(self.contour_points, self.surface_points) < 1:
             raise ValueError(f"contour_points and surface_points must be >= 1, got {self}")
+        if self.interior_points < 0 or self.interior_margin < 1 or min(self.interior_min_magnitude,
+                                                                       self.interior_sigma) <= 0:
+            raise ValueError(f"need interior_points >= 0, interior_margin >= 1, interior_min_magnitude > 0 and "
+                             f"interior_sigma > 0, got {self}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,7 +96,8 @@ class ObjectTemplates:
 
     directions: (V, 3) unit directions from the object to the camera. contour, tips: (V, M, 3);
     contour_valid: (V, M) bool. surface, normals: (V, S, 3) (unit normals, sign arbitrary);
-    surface_valid: (V, S) bool (False for padding where a view shows fewer pixels).
+    surface_valid: (V, S) bool (False for padding where a view shows fewer pixels). interior, interior_tips:
+    (V, I, 3); interior_valid: (V, I) bool.
     """
 
     directions: Tensor
@@ -83,6 +107,9 @@ class ObjectTemplates:
     surface: Tensor
     normals: Tensor
     surface_valid: Tensor
+    interior: Tensor
+    interior_tips: Tensor
+    interior_valid: Tensor
 
     def nearest(self, R: Tensor, t: Tensor) -> Tensor:
         """Index (N,) of the template direction nearest to each pose's ``-R^T t`` (R (N, 3, 3), t (N, 3))."""
@@ -165,6 +192,10 @@ class Templates:
         """Visible surface points (N, S, 3), their normals (N, S, 3) (model frame) and valid (N, S)."""
         return tuple(self._gather(obj_ids, R, t, ("surface", "normals", "surface_valid")))
 
+    def interior(self, obj_ids: Sequence[int], R: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Interior edge points X (N, I, 3), tips (N, I, 3) (model frame) and valid (N, I) of each hypothesis."""
+        return tuple(self._gather(obj_ids, R, t, ("interior", "interior_tips", "interior_valid")))
+
 
 def template_camera(mesh: trimesh.Trimesh, config: TemplateConfig) -> tuple[float, np.ndarray]:
     """Distance (metres) and K (3, 3) of the template renders: the camera at twice the object's extent (at
@@ -190,9 +221,11 @@ def render_templates(renderer, obj_id: int, mesh: trimesh.Trimesh, config: Templ
         renders = render_hypotheses(renderer, [obj_id] * len(R), R, t, K)
         X, tips, valid = contour_samples(renders, K, R, t, config.contour_points, generator)
         points, normals, surface_valid = surface_samples(renders.depth, K, config, generator)
+        inner, inner_tips, inner_valid = interior_edge_samples(renderer, obj_id, renders, K, R, t, config, generator)
         for name, value in (("contour", X), ("tips", tips), ("contour_valid", valid),
                             ("surface", lift_to_model(*points, K, R, t)), ("normals", normals @ R),
-                            ("surface_valid", surface_valid)):
+                            ("surface_valid", surface_valid), ("interior", inner), ("interior_tips", inner_tips),
+                            ("interior_valid", inner_valid)):
             parts[name].append(value.float() if value.is_floating_point() else value)
     return ObjectTemplates(directions.float(), **{name: torch.cat(values) for name, values in parts.items()})
 
@@ -216,6 +249,43 @@ def surface_samples(depth: Tensor, K: Tensor, config: TemplateConfig, generator:
     tangent_u = points[:, 4] - points[:, 3]  # right minus left
     normals = torch.nn.functional.normalize(torch.linalg.cross(tangent_u, tangent_v, dim=-1), dim=-1)
     return (uv, at_samples[:, 0]), normals, valid
+
+
+def interior_edge_samples(
+    renderer, obj_id: int, renders, K: Tensor, R: Tensor, t: Tensor, config: TemplateConfig,
+    generator: torch.Generator,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Up to ``config.interior_points`` edge pixels inside each silhouette of ``renders`` (the poses R, t),
+    found on shaded renders of them (see ``TemplateConfig``) and lifted onto the model surface as
+    ``silhouette.contour_samples`` does its points: X (N, I, 3), tips (N, I, 3) one pixel along the edge's normal
+    at the same depth, valid (N, I) bool. With ``interior_points`` 0 nothing is rendered (I = 0)."""
+    n, height, width = renders.masks.shape
+    if config.interior_points == 0:
+        return torch.zeros(n, 0, 3, dtype=torch.float64), torch.zeros(n, 0, 3, dtype=torch.float64), \
+            torch.zeros(n, 0, dtype=torch.bool)
+    light = LightSpec(ambient=1.0, intensity=0.0) if config.interior_albedo else LightSpec()
+    shaded = [torch.from_numpy(renderer.render([obj_id], R[i : i + 1], t[i : i + 1], K, light).rgb).permute(2, 0, 1)
+              for i in range(n)]
+    margin = config.interior_margin
+    near_outline = F.max_pool2d((~renders.masks)[:, None].float(), 2 * margin + 1, stride=1, padding=margin)[:, 0]
+    grid = torch.stack(torch.meshgrid(torch.arange(width), torch.arange(height), indexing="xy"), -1).double()
+    magnitude, direction, ridge = [], [], []
+    for image in shaded:  # offline, once per view
+        edges = image_edges(image, config.interior_sigma)
+        across = edges.direction.permute(1, 2, 0).double()
+        ahead, _ = sample_edge_map(edges, grid + across)
+        behind, _ = sample_edge_map(edges, grid - across)
+        magnitude.append(edges.magnitude)
+        direction.append(across)
+        ridge.append((edges.magnitude >= ahead) & (edges.magnitude >= behind))
+    magnitude, direction, ridge = torch.stack(magnitude), torch.stack(direction), torch.stack(ridge)
+    eligible = renders.masks & (near_outline == 0) & ridge & (magnitude >= config.interior_min_magnitude)
+    uv, index, valid = sample_pixels(eligible, config.interior_points, generator)
+    normal = direction.reshape(n, -1, 2).gather(1, index[..., None].expand(-1, -1, 2))
+    depth = renders.depth.reshape(n, -1).gather(1, index).double()
+    valid &= depth > 0
+    depth = torch.where(valid, depth, 1.0)  # padding gets a finite, unused point
+    return lift_to_model(uv, depth, K, R, t), lift_to_model(uv + normal, depth, K, R, t), valid
 
 
 def template_key(mesh: trimesh.Trimesh, config: TemplateConfig) -> str:

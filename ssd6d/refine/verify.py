@@ -4,7 +4,8 @@ Both score each hypothesis's nearest view template (``templates``) under its pos
 - RGB: at every contour point that projects into the image, ``|cos|`` of the angle between the contour's
   2D normal and the scene's gradient direction (bilinear at the projected sub-pixel edge), times the
   scene gradient magnitude saturated at ``full_magnitude`` (``min(m / full_magnitude, 1)``); the score is
-  the mean over those points. Weighting by magnitude makes a contour on flat background score ~0, and on
+  the mean over those points (with ``interior_weight`` > 0, the template's interior edge points count too,
+  each that weight against a contour point's 1). Weighting by magnitude makes a contour on flat background score ~0, and on
   textured background, whose edges are strong but randomly oriented, the mean ``|cos|`` is ~2/pi = 0.64
   instead of ~1 on the true outline.
 - RGB-D: over the visible surface points that project into the image, the mean ``|n_model . n_scene|`` of
@@ -39,6 +40,21 @@ def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     return (values.double() * mask).sum(1) / mask.sum(1).clamp(min=1)
 
 
+def _edge_agreement(rotated: Tensor, rotated_tips: Tensor, valid: Tensor, moved: Tensor, K: Tensor,
+                    edges: EdgeMap, config: VerifyConfig) -> tuple[Tensor, Tensor]:
+    """Per point (N, M), float64 ``|cos|`` x saturated magnitude of the scene's edge at model points already
+    rotated into the camera frame (their tips too) and moved by ``moved`` (N, 1, 3), and whether it counts
+    (bool: valid, in front of the camera and inside the image)."""
+    points = rotated + moved
+    uv, tip_uv = pinhole(points, K), pinhole(rotated_tips + moved, K)
+    normals = F.normalize(tip_uv - uv, dim=-1, eps=1e-12)
+    inside = points_in_image(uv, valid & (points[..., 2] > MIN_Z), edges.magnitude.shape)
+    magnitude, direction = sample_edge_map(edges, uv)
+    abs_cos = (direction.double() * normals).sum(-1).abs()
+    strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
+    return abs_cos * strength, inside
+
+
 def verify_rgb(
     image: Tensor,
     K: Tensor,
@@ -62,19 +78,19 @@ def verify_rgb(
     if not obj_ids:
         return torch.zeros(0 if depth_factors is None else (len(factors), 0), dtype=torch.float64)
     edges = edges if edges is not None else image_edges(image, edge_sigma)
-    X, tips, valid = templates.contour(obj_ids, R, t)
-    rotated, rotated_tips = X @ R.transpose(1, 2), tips @ R.transpose(1, 2)
+    point_sets = [(templates.contour(obj_ids, R, t), 1.0)]
+    if config.interior_weight > 0:
+        point_sets.append((templates.interior(obj_ids, R, t), config.interior_weight))
+    rotated = [(X @ R.transpose(1, 2), tips @ R.transpose(1, 2), valid, weight)
+               for (X, tips, valid), weight in point_sets]
     scores = []
     for factor in factors.tolist():
-        moved = t[:, None, :] * factor
-        points = rotated + moved
-        uv, tip_uv = pinhole(points, K), pinhole(rotated_tips + moved, K)
-        normals = F.normalize(tip_uv - uv, dim=-1, eps=1e-12)
-        inside = points_in_image(uv, valid & (points[..., 2] > MIN_Z), image_size)
-        magnitude, direction = sample_edge_map(edges, uv)
-        abs_cos = (direction.double() * normals).sum(-1).abs()
-        strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
-        scores.append(_masked_mean(abs_cos * strength, inside))
+        total, count = torch.zeros(len(R), dtype=torch.float64), torch.zeros(len(R), dtype=torch.float64)
+        for points, tips, valid, weight in rotated:
+            agreement, inside = _edge_agreement(points, tips, valid, t[:, None, :] * factor, K, edges, config)
+            total = total + weight * (agreement * inside).sum(1)
+            count = count + weight * inside.sum(1)
+        scores.append(total / count.clamp(min=1e-12))  # 0 where no point counts
     return scores[0] if depth_factors is None else torch.stack(scores)
 
 

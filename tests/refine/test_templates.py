@@ -1,7 +1,7 @@
 """View templates: the conf group equals the dataclass defaults, templates are cached by content, the
 nearest view is the one the camera sees, and template points lie where a render of the pose puts them."""
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +17,7 @@ from ssd6d.render.renderer import Renderer
 
 CONF = Path(CONF_DIR) / "refine"
 SMALL = TemplateConfig(view_level=1, size=96, contour_points=100, surface_points=100)
+WITH_INTERIOR = TemplateConfig(view_level=1, size=96, contour_points=100, surface_points=100, interior_points=100)
 K = np.array([[300.0, 0.0, 80.3], [0.0, 300.0, 60.1], [0.0, 0.0, 1.0]])
 W, H = 160, 120
 
@@ -81,3 +82,44 @@ def test_the_nearest_template_ignores_in_plane_rotation_and_follows_the_viewing_
     # off the axis, the ray matters: the same R seen 30 deg to the side is another direction
     side = torch.tensor([[0.35, 0.0, 0.6]], dtype=torch.float64).expand(20, 3)
     assert (templates.nearest(R, side) != templates.nearest(R, on_axis)).any()
+
+
+def two_coloured_box(split: float = 0.0175) -> trimesh.Trimesh:
+    """The box, subdivided, dark where model x < split and light beyond: a colour edge across its faces."""
+    mesh = box().subdivide().subdivide().subdivide().subdivide()
+    light = mesh.vertices[:, 0] > split
+    colours = np.where(light[:, None], [230, 230, 230, 255], [40, 40, 160, 255]).astype(np.uint8)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=colours)
+    return mesh
+
+
+def test_interior_points_lie_on_the_colour_edge_with_normals_across_it():
+    """Seen face-on, the box's only edge inside its outline is where its colour changes (model x = 0.0175):
+    the interior points lie on it, and their 2D normals point along the image's x, across it."""
+    mesh = two_coloured_box()
+    templates = Templates.build({3: mesh}, WITH_INTERIOR, cache_dir=None)
+    R = torch.from_numpy(Rotation.from_euler("xyz", [4, -3, 0], degrees=True).as_matrix())[None]
+    t = torch.tensor([[0.0, 0.0, 0.5]], dtype=torch.float64)
+    X, tips, valid = templates.interior([3], R, t)
+    X, tips = X[0][valid[0]], tips[0][valid[0]]
+    assert len(X) >= 10
+    assert ((X[:, 0] - 0.0175).abs() < 0.004).double().mean() > 0.9
+    uv, tip_uv = (project_model_points(R, t, p[None], torch.from_numpy(K))[0] for p in (X, tips))
+    normals = torch.nn.functional.normalize(tip_uv - uv, dim=-1)
+    assert (normals[:, 0].abs() > 0.9).double().mean() > 0.9
+    plain = Templates.build({3: box()}, WITH_INTERIOR, cache_dir=None)
+    assert plain.interior([3], R, t)[2].sum() <= 0.2 * len(X)  # one colour: (nearly) no interior edges
+    assert Templates.build({3: mesh}, SMALL, cache_dir=None).interior([3], R, t)[0].shape == (1, 0, 3)  # none asked
+
+
+def test_interior_points_of_the_albedo_are_the_colour_edges_alone():
+    """Lit by ambient light alone, a one-coloured box has no interior edge in any view (its creases show only
+    when shaded); the two-coloured box keeps its colour edge."""
+    albedo = replace(WITH_INTERIOR, interior_albedo=True)
+    shaded_plain = Templates.build({3: box()}, WITH_INTERIOR, cache_dir=None).objects[3]
+    assert shaded_plain.interior_valid.any(1).sum() >= 10  # creases, seen obliquely
+    assert not Templates.build({3: box()}, albedo, cache_dir=None).objects[3].interior_valid.any()
+    R = torch.from_numpy(Rotation.from_euler("xyz", [4, -3, 0], degrees=True).as_matrix())[None]
+    coloured = Templates.build({3: two_coloured_box()}, albedo, cache_dir=None)
+    X, _, valid = coloured.interior([3], R, torch.tensor([[0.0, 0.0, 0.5]], dtype=torch.float64))
+    assert valid.sum() >= 10 and ((X[0][valid[0]][:, 0] - 0.0175).abs() < 0.004).all()

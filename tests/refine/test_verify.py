@@ -62,3 +62,27 @@ def test_verify_rgbd_zero_without_depth_and_for_a_floating_hypothesis(make_scene
     score = verify_rgbd(scene.depth, K, R, t, [1, 1], refine_templates)
     assert score[0] > 0.9 and score[1] < 0.1
     assert (verify_rgbd(torch.zeros(HEIGHT, WIDTH), K, R, t, [1, 1], refine_templates) == 0).all()
+
+
+def test_verify_rgb_interior_edges_tell_apart_poses_with_one_outline():
+    """A box whose colour changes off its centre, seen face-on, and the same box turned 180 deg about its view
+    axis: one outline, so the outline's score ties; its interior edge points tell them apart."""
+    from scipy.spatial.transform import Rotation
+
+    from refine.test_templates import WITH_INTERIOR, two_coloured_box
+    from ssd6d.refine import Templates, VerifyConfig
+    from ssd6d.render.renderer import Renderer
+
+    mesh = two_coloured_box()
+    templates = Templates.build({3: mesh}, WITH_INTERIOR, cache_dir=None)
+    true = Rotation.from_euler("xyz", [3, -2, 10], degrees=True)
+    R = np.stack([true.as_matrix(), (true * Rotation.from_euler("z", 180, degrees=True)).as_matrix()])
+    t = np.array([[0.01, 0.0, 0.45]] * 2)
+    with Renderer({3: mesh}, WIDTH, HEIGHT) as renderer:
+        render = renderer.render([3], R[:1], t[:1], K)
+    image = np.where(render.masks_full[0][..., None], render.rgb, 0.5)
+    image = torch.from_numpy(image).permute(2, 0, 1).float()
+    outline = verify_rgb(image, K, R, t, [3, 3], templates)
+    both = verify_rgb(image, K, R, t, [3, 3], templates, VerifyConfig(interior_weight=1.0))
+    assert outline[0] > 0.5 and (outline[0] - outline[1]).abs() < 0.05
+    assert both[0] > both[1] + 0.1
