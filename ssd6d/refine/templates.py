@@ -58,13 +58,13 @@ class TemplateConfig:
     """How templates are made. view_level: icosphere level of the directions (full sphere). size: side of
     the square crop, pixels; the object's diameter spans ``fill`` of it. contour_points, surface_points:
     samples kept per direction. max_depth_jump: metres; a surface sample whose 4-neighbours' depths differ more
-    straddles an occlusion boundary and is not kept (its normal is unreliable). interior_points: edge samples
-    inside the silhouette per direction (0: none), on the render shaded by ``LightSpec()``'s light (with
-    ``interior_albedo``, lit by ambient light alone: the object's own colours, without the shading edges that
-    depend on the light) where its
-    edge magnitude (``edges.image_edges`` at ``interior_sigma`` template pixels: the object spans more pixels
-    here than in most scenes, so detail finer than a scene shows is smoothed away) is a local maximum across the
-    edge and at least ``interior_min_magnitude``, and at least ``interior_margin`` pixels inside the outline."""
+    straddles an occlusion boundary and is not kept (its normal is unreliable).
+    interior_points: edge samples inside the silhouette per direction (0: none), on the render shaded by
+    ``LightSpec()``'s light (with ``interior_albedo``, lit by ambient light alone: the object's own colours,
+    without the shading edges that depend on the light), where the edge magnitude (``edges.image_edges`` at
+    ``interior_sigma`` template pixels: the object spans more pixels here than in most scenes, so detail finer
+    than a scene shows is smoothed away) is a maximum across the edge and at least ``interior_min_magnitude``,
+    at least ``interior_margin`` pixels inside the outline."""
 
     view_level: int = 3
     size: int = 192
@@ -84,10 +84,10 @@ class TemplateConfig:
             raise ValueError(f"need view_level >= 0, size >= 16 and 0 < fill <= 1, got {self}")
         if min(self.contour_points, self.surface_points) < 1:
             raise ValueError(f"contour_points and surface_points must be >= 1, got {self}")
-        if self.interior_points < 0 or self.interior_margin < 1 or min(self.interior_min_magnitude,
-                                                                       self.interior_sigma) <= 0:
-            raise ValueError(f"need interior_points >= 0, interior_margin >= 1, interior_min_magnitude > 0 and "
-                             f"interior_sigma > 0, got {self}")
+        positive = min(self.interior_min_magnitude, self.interior_sigma) > 0
+        if self.interior_points < 0 or self.interior_margin < 1 or not positive:
+            raise ValueError(f"need interior_points >= 0, interior_margin >= 1, interior_min_magnitude > 0 "
+                             f"and interior_sigma > 0, got {self}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,7 +193,8 @@ class Templates:
         return tuple(self._gather(obj_ids, R, t, ("surface", "normals", "surface_valid")))
 
     def interior(self, obj_ids: Sequence[int], R: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Interior edge points X (N, I, 3), tips (N, I, 3) (model frame) and valid (N, I) of each hypothesis."""
+        """Interior edge points X (N, I, 3), tips (N, I, 3) (model frame) and valid (N, I) of each
+        hypothesis."""
         return tuple(self._gather(obj_ids, R, t, ("interior", "interior_tips", "interior_valid")))
 
 
@@ -221,11 +222,12 @@ def render_templates(renderer, obj_id: int, mesh: trimesh.Trimesh, config: Templ
         renders = render_hypotheses(renderer, [obj_id] * len(R), R, t, K)
         X, tips, valid = contour_samples(renders, K, R, t, config.contour_points, generator)
         points, normals, surface_valid = surface_samples(renders.depth, K, config, generator)
-        inner, inner_tips, inner_valid = interior_edge_samples(renderer, obj_id, renders, K, R, t, config, generator)
+        inner, inner_tips, inner_valid = interior_edge_samples(renderer, obj_id, renders, K, R, t, config,
+                                                               generator)
         for name, value in (("contour", X), ("tips", tips), ("contour_valid", valid),
                             ("surface", lift_to_model(*points, K, R, t)), ("normals", normals @ R),
-                            ("surface_valid", surface_valid), ("interior", inner), ("interior_tips", inner_tips),
-                            ("interior_valid", inner_valid)):
+                            ("surface_valid", surface_valid), ("interior", inner),
+                            ("interior_tips", inner_tips), ("interior_valid", inner_valid)):
             parts[name].append(value.float() if value.is_floating_point() else value)
     return ObjectTemplates(directions.float(), **{name: torch.cat(values) for name, values in parts.items()})
 
@@ -257,21 +259,21 @@ def interior_edge_samples(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Up to ``config.interior_points`` edge pixels inside each silhouette of ``renders`` (the poses R, t),
     found on shaded renders of them (see ``TemplateConfig``) and lifted onto the model surface as
-    ``silhouette.contour_samples`` does its points: X (N, I, 3), tips (N, I, 3) one pixel along the edge's normal
-    at the same depth, valid (N, I) bool. With ``interior_points`` 0 nothing is rendered (I = 0)."""
+    ``silhouette.contour_samples`` does its points: X (N, I, 3), tips (N, I, 3) one pixel along the edge's
+    normal at the same depth, valid (N, I) bool. With ``interior_points`` 0 nothing is rendered (I = 0)."""
     n, height, width = renders.masks.shape
     if config.interior_points == 0:
-        return torch.zeros(n, 0, 3, dtype=torch.float64), torch.zeros(n, 0, 3, dtype=torch.float64), \
-            torch.zeros(n, 0, dtype=torch.bool)
+        none = torch.zeros(n, 0, 3, dtype=torch.float64)
+        return none, none, torch.zeros(n, 0, dtype=torch.bool)
     light = LightSpec(ambient=1.0, intensity=0.0) if config.interior_albedo else LightSpec()
-    shaded = [torch.from_numpy(renderer.render([obj_id], R[i : i + 1], t[i : i + 1], K, light).rgb).permute(2, 0, 1)
-              for i in range(n)]
+    shaded = [renderer.render([obj_id], R[i : i + 1], t[i : i + 1], K, light).rgb for i in range(n)]
     margin = config.interior_margin
-    near_outline = F.max_pool2d((~renders.masks)[:, None].float(), 2 * margin + 1, stride=1, padding=margin)[:, 0]
+    outside = (~renders.masks)[:, None].float()
+    near_outline = F.max_pool2d(outside, 2 * margin + 1, stride=1, padding=margin)[:, 0]
     grid = torch.stack(torch.meshgrid(torch.arange(width), torch.arange(height), indexing="xy"), -1).double()
     magnitude, direction, ridge = [], [], []
     for image in shaded:  # offline, once per view
-        edges = image_edges(image, config.interior_sigma)
+        edges = image_edges(torch.from_numpy(image).permute(2, 0, 1), config.interior_sigma)
         across = edges.direction.permute(1, 2, 0).double()
         ahead, _ = sample_edge_map(edges, grid + across)
         behind, _ = sample_edge_map(edges, grid - across)

@@ -17,7 +17,7 @@ from ssd6d.render.renderer import Renderer
 
 CONF = Path(CONF_DIR) / "refine"
 SMALL = TemplateConfig(view_level=1, size=96, contour_points=100, surface_points=100)
-WITH_INTERIOR = TemplateConfig(view_level=1, size=96, contour_points=100, surface_points=100, interior_points=100)
+WITH_INTERIOR = replace(SMALL, interior_points=100)
 K = np.array([[300.0, 0.0, 80.3], [0.0, 300.0, 60.1], [0.0, 0.0, 1.0]])
 W, H = 160, 120
 
@@ -109,7 +109,8 @@ def test_interior_points_lie_on_the_colour_edge_with_normals_across_it():
     assert (normals[:, 0].abs() > 0.9).double().mean() > 0.9
     plain = Templates.build({3: box()}, WITH_INTERIOR, cache_dir=None)
     assert plain.interior([3], R, t)[2].sum() <= 0.2 * len(X)  # one colour: (nearly) no interior edges
-    assert Templates.build({3: mesh}, SMALL, cache_dir=None).interior([3], R, t)[0].shape == (1, 0, 3)  # none asked
+    none_asked = Templates.build({3: mesh}, SMALL, cache_dir=None)
+    assert none_asked.interior([3], R, t)[0].shape == (1, 0, 3)
 
 
 def test_interior_points_of_the_albedo_are_the_colour_edges_alone():
