@@ -22,5 +22,9 @@ compose:
   procedural_background_p: 0.3  # share of backgrounds (and distractor fills) that are procedural textures
   max_distractors: 3       # unlabelled textured shapes per image (0..3) at random depths: they occlude
   distractor_size: [0.1, 0.4]  # a distractor's diameter, fraction of the image side
+  cutout_dir: null         # a folder of PNG cut-outs (pictures with a transparent surround: `apt-get install
+                           # tuxpaint-stamps-default` gives /usr/share/tuxpaint/stamps); null = none
+  cutout_p: 0.0            # share of the distractors that are such cut-outs (ssd6d.data.cutouts) instead of shapes
+  max_cutouts: 512         # pictures held on the device (a random choice of a larger folder)
   max_backgrounds: 256     # photos held on the device (a random choice of a larger folder)
   prefetch: true           # compose the next batch in a background thread during the training step

@@ -24,7 +24,9 @@ Domain randomization (we train on renders and test on real photos, ``ssd6d.data.
 is a crop of a photo or, for a fraction ``procedural_background_p`` of the images, a procedural texture,
 either with a random colour shift; up to ``max_distractors`` random shapes filled with such backgrounds are
 layers of the same compositing at random depths in ``distance_range``, so they occlude objects and objects
-occlude them. Distractors carry no label; the objects' visibility accounts for them.
+occlude them; a share ``cutout_p`` of them are cut-outs instead (``ssd6d.data.cutouts``: pictures of other
+things with a transparent surround, turned, scaled and tinted), so that things which look like objects but are
+none of them are negatives too. Distractors carry no label; the objects' visibility accounts for them.
 
 All randomness comes from the ``torch.Generator`` given to ``compose``: the same generator state gives the
 same batch, on any device.
@@ -36,7 +38,7 @@ import math
 from dataclasses import dataclass
 
 import torch
-from kornia.geometry.transform import crop_and_resize, warp_perspective
+from kornia.geometry.transform import crop_and_resize, warp_affine, warp_perspective
 from torch import Tensor
 
 from ssd6d.data.dataset import PoseLabeler, check_box_kind
@@ -69,6 +71,9 @@ class CompositionConfig:
     procedural_background_p: float = 0.3  # images (and distractor fills) with a procedural texture, no photo
     max_distractors: int = 3  # unlabelled occluders per image, uniform in 0..max_distractors
     distractor_size: tuple[float, float] = (0.1, 0.4)  # diameter of a distractor's circumcircle / image side
+    # a share of the distractors that are cut-outs (``ssd6d.data.cutouts``: pictures of other things, their
+    # square's side in distractor_size) instead of random shapes; needs the composer's ``cutouts``
+    cutout_p: float = 0.0
     box: str = "whole"  # each instance's box: of its whole silhouette ("whole") or of its visible part ("visible")
     # a share of the images (cluster_p) place their objects around one random point, each off it by a normal
     # of cluster_spread of the image side per axis: objects hide each other, as on LM-O's tabletop (as
@@ -85,6 +90,8 @@ class CompositionConfig:
         check_clustering(self.cluster_p, self.cluster_spread)
         if not 0 <= self.procedural_background_p <= 1:
             raise ValueError(f"procedural_background_p must be in [0, 1], got {self.procedural_background_p}")
+        if not 0 <= self.cutout_p <= 1:
+            raise ValueError(f"cutout_p must be in [0, 1], got {self.cutout_p}")
         if self.max_distractors < 0:
             raise ValueError(f"max_distractors must be >= 0, got {self.max_distractors}")
         if not 0 < self.distractor_size[0] <= self.distractor_size[1]:
@@ -134,10 +141,11 @@ class SceneComposer:
         K: (3, 3) intrinsics of the S x S network image.
         config: ``CompositionConfig``.
         device: where the images are composed (the training device).
+        cutouts: (N, 4, c, c) uint8 cut-outs (``ssd6d.data.cutouts.load_cutouts``), for ``config.cutout_p``.
     """
 
     def __init__(self, bank: ViewBank, labeler: PoseLabeler, backgrounds: Tensor, K: Tensor,
-                 config: CompositionConfig, device: torch.device | str = "cpu"):
+                 config: CompositionConfig, device: torch.device | str = "cpu", cutouts: Tensor | None = None):
         if list(bank.obj_ids) != list(labeler.obj_ids):
             raise ValueError(f"the view bank holds objects {list(bank.obj_ids)}, the labeler {labeler.obj_ids}")
         if backgrounds.ndim != 4 or backgrounds.shape[1] != 3 or backgrounds.dtype != torch.uint8:
@@ -151,6 +159,13 @@ class SceneComposer:
         self.view_rotations = bank.rotations()  # (V, 3, 3)
         self.area = bank.area  # (O, V, D)
         self.backgrounds = backgrounds.to(self.device)
+        if config.cutout_p > 0 and (cutouts is None or cutouts.ndim != 4 or cutouts.shape[1] != 4):
+            raise ValueError(f"cutout_p {config.cutout_p} needs cutouts (N, 4, c, c), got "
+                             f"{None if cutouts is None else tuple(cutouts.shape)}")
+        # the cut-outs and their 2x reduction: each is warped from the level nearest its size in the image
+        self.cutout_levels = [] if cutouts is None else [cutouts.to(self.device).float() / 255]
+        if self.cutout_levels:
+            self.cutout_levels.append(torch.nn.functional.avg_pool2d(self.cutout_levels[0], 2))
 
     def sample_poses(self, generator: torch.Generator, n: int, group: int = 1) -> dict[str, Tensor]:
         """``n`` random instances (module docstring), as ``place`` returns them; each run of ``group``
@@ -269,7 +284,42 @@ class SceneComposer:
         (``backgrounds_batch``): premultiplied RGB and alpha, as ``warp`` gives the objects."""
         S = self.config.image_size
         alpha = random_shape_alphas(generator, n, S, self.config.distractor_size, self.device)
-        return torch.cat([self.backgrounds_batch(generator, n) * alpha, alpha], 1)
+        layers = torch.cat([self.backgrounds_batch(generator, n) * alpha, alpha], 1)
+        if self.config.cutout_p > 0:  # no draw when off: the batches of before stay as they were
+            pasted = torch.rand(n, generator=generator) < self.config.cutout_p
+            layers[pasted.to(self.device)] = self.pasted_cutouts(generator, int(pasted.sum()))
+        return layers
+
+    def pasted_cutouts(self, generator: torch.Generator, n: int) -> Tensor:
+        """(n, 4, S, S) random cut-outs (premultiplied RGB and alpha): each turned by a random angle, its
+        square's side a random fraction in ``distractor_size`` of the image side, centred anywhere, and its
+        colours times a gain as the objects' (``instance_gain_jitter``)."""
+        cfg, S = self.config, self.config.image_size
+        index = torch.randint(len(self.cutout_levels[0]), (n,), generator=generator)
+        side = cfg.distractor_size[0] + (cfg.distractor_size[1] - cfg.distractor_size[0]) * torch.rand(
+            n, generator=generator)
+        side = side * S
+        angle = 2 * math.pi * torch.rand(n, generator=generator)
+        centre = (S - 1) * torch.rand(n, 2, generator=generator)
+        j = cfg.instance_gain_jitter
+        gain = (1 + j * (2 * torch.rand(n, 1, generator=generator) - 1)) \
+            * (1 + j / 3 * (2 * torch.rand(n, 3, generator=generator) - 1))
+        out = torch.zeros(n, 4, S, S, device=self.device)
+        level = (side < self.cutout_levels[0].shape[-1] / 2).long()  # shrink at most 2x from a level
+        for k, cutouts in enumerate(self.cutout_levels):
+            rows = (level == k).nonzero()[:, 0]
+            if not len(rows):
+                continue
+            c = cutouts.shape[-1]
+            scale = side[rows] / c
+            cos, sin = scale * angle[rows].cos(), scale * angle[rows].sin()
+            half = (c - 1) / 2  # the square's centre goes to the centre drawn
+            shift = centre[rows] - half * torch.stack([cos - sin, sin + cos], -1)
+            M = torch.stack([torch.stack([cos, -sin, shift[:, 0]], -1), torch.stack([sin, cos, shift[:, 1]], -1)], 1)
+            warped = warp_affine(cutouts[index[rows].to(self.device)], M.to(self.device), (S, S), align_corners=True)
+            warped[:, :3] *= gain[rows, :, None, None].to(warped)
+            out[rows.to(self.device)] = warped
+        return out.clamp(0, 1)
 
     def compose(self, generator: torch.Generator, batch_size: int) -> tuple[Tensor, list[dict]]:
         """A batch: images (B, 3, S, S) on the device and one ground-truth dict per image (the keys of

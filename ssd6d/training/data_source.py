@@ -34,6 +34,7 @@ from ssd6d.data.backgrounds import BackgroundPool, background_tensor
 from ssd6d.data.bop import load_models, load_models_info
 from ssd6d.data.camera import scale_intrinsics, training_intrinsics
 from ssd6d.data.compose import CompositionConfig, SceneComposer
+from ssd6d.data.cutouts import load_cutouts
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, check_box_kind
 from ssd6d.data.synthetic_dataset import write_synthetic_dataset
 from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator
@@ -99,7 +100,8 @@ def batch_source(batches: str | None, compose: dict | None, folder: str | Path |
 
 # ``compose`` keys that are not CompositionConfig fields: the bank's and how it is built and fed
 _BANK_AND_RUNTIME_KEYS = {"bank_view_level", "bank_distances", "crop_size", "num_lights", "max_lights",
-                          "material_jitter", "cache_dir", "workers", "max_backgrounds", "prefetch"}
+                          "material_jitter", "cache_dir", "workers", "max_backgrounds", "prefetch", "cutout_dir",
+                          "max_cutouts"}
 
 
 def _given(settings: Mapping, *keys: str, **renamed: str) -> dict:
@@ -243,7 +245,11 @@ class SyntheticTrainingData:
         )
         backgrounds = background_tensor(BackgroundPool(self.background_dir), min(2 * S, 512),
                                         seed=self.seed, **_given(self.compose, max_images="max_backgrounds"))
-        return SceneComposer(self.view_bank(), self.labeler, backgrounds, torch.from_numpy(K), config, device)
+        cutout_dir = self.compose.get("cutout_dir")
+        cutouts = (load_cutouts(Path(cutout_dir).expanduser(), seed=self.seed,
+                                **_given(self.compose, max_images="max_cutouts")) if cutout_dir else None)
+        return SceneComposer(self.view_bank(), self.labeler, backgrounds, torch.from_numpy(K), config, device,
+                             cutouts)
 
     def train_batches(self, collate: CollateWithTargets, batch_size: int, num_workers: int = 0,
                       rank: int = 0, world_size: int = 1,
