@@ -26,6 +26,8 @@ torch_threads: null   # intra-op CPU threads of the training process (null = the
                       # small CPU shared with loader workers, 1 avoids threads waiting on a busy core
 resume: null          # a run directory (its checkpoints/last.pt) or a checkpoint file; optim and train
                       # settings may change (printed), model, labels and data settings must match
+init_weights: null    # a checkpoint (a path or a shipped name, e.g. lmo) whose network weights the run starts from:
+                      # a fine-tune; the optimiser, schedule and step start anew, the architecture and labels must match
 test: null            # after training, detect (the infer group) + refine (the refine group) + evaluate a BOP
                       # split (conf/exp/lmo.yaml)
 

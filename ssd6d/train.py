@@ -35,6 +35,7 @@ from ssd6d.configs import CONF_DIR
 from ssd6d.data.bop import read_object_names
 from ssd6d.eval.stages import stage_summary
 from ssd6d.infer import DecoderConfig
+from ssd6d.model.checkpoint import resolve_checkpoint
 from ssd6d.model.objects import object_entries
 from ssd6d.pipeline import test_checkpoint
 from ssd6d.refine import RefineConfig
@@ -145,6 +146,8 @@ def train(cfg: DictConfig, run_dir: Path) -> float:
                           data_config=data_settings(cfg.data), inference=inference, seed=cfg.seed)
         if cfg.resume is not None:
             trainer.restore(resume_checkpoint_path(cfg.resume))
+        elif cfg.get("init_weights"):
+            trainer.start_from_weights(resolve_checkpoint(cfg.init_weights))
         if context.is_main:
             print(f"run directory: {run_dir.resolve()} (from step {trainer.step} to {settings.steps}, "
                   f"{context.world_size} process(es) on {context.device})")

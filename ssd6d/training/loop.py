@@ -32,7 +32,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from ssd6d.model.box_pose import TRAINING_JITTER
-from ssd6d.model.checkpoint import read_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import complete_model_config, read_checkpoint, save_checkpoint
 from ssd6d.training.batches import TrainingBatch, instance_pose_targets
 from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST, PREVIOUS, check_resumable
 from ssd6d.training.distributed import (
@@ -168,6 +168,19 @@ class Trainer:
         if self.context.is_main:
             for change in changes:
                 print(f"resume: {change}")
+
+    def start_from_weights(self, path: str | Path) -> None:
+        """Start from the network weights of checkpoint ``path`` (a fine-tune): they must be of this run's
+        architecture and labels (``model_config``, the same objects); optimiser, schedule and step stay new."""
+        payload = read_checkpoint(path, map_location=self.context.device)
+        saved, objects = complete_model_config(payload["model_config"]), list(payload["meta"]["obj_ids"])
+        if saved != complete_model_config(self.model_config) or objects != list(self.meta["obj_ids"]):
+            raise ValueError(f"init_weights={path}: its network ({saved}, objects {objects}) is not this run's "
+                             f"({self.model_config}, objects {self.meta['obj_ids']})")
+        state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
+        unwrap_model(self.model).load_state_dict(state)
+        if self.context.is_main:
+            print(f"init_weights: the network starts from {path}")
 
     def save(self, name: str) -> None:
         """Write checkpoint ``name`` of the current step (rank 0); ``last.pt``'s former self becomes

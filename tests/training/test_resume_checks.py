@@ -213,3 +213,24 @@ def test_resume_under_another_monitor_starts_the_best_score_over(tmp_path, capsy
     assert resumed.best is None
     assert resume_lines(capsys) == [
         "resume: train.monitor 'val/mean_accuracy' -> 'val/f1': the best score starts over"]
+
+
+def test_init_weights_starts_a_new_run_from_the_checkpoints_network(adam_run, toy_root, tmp_path, capsys):
+    source = read_checkpoint(adam_run / "checkpoints" / "last.pt")
+    # at lr 0 a step changes no weight: the fine-tune's network is the checkpoint's, its step and Adam's new
+    tuned = train_run(tmp_path / "tuned", toy_root, "train.steps=1", "optim.optimizer.lr=0.0",
+                      f"init_weights={adam_run / 'checkpoints' / 'last.pt'}")
+    assert "init_weights: the network starts from" in capsys.readouterr().out
+    last = read_checkpoint(tuned / "checkpoints" / "last.pt")
+    assert last["step"] == 1 and last["optimizer"]["state"][0]["step"] == 1
+    weights = [k for k in source["state_dict"] if not k.rsplit(".", 1)[-1].startswith(("running_", "num_batches"))]
+    assert all(torch.equal(last["state_dict"][k], source["state_dict"][k]) for k in weights)  # (a step moves BN stats)
+    fresh = read_checkpoint(train_run(tmp_path / "fresh", toy_root, "train.steps=1", "optim.optimizer.lr=0.0")
+                            / "checkpoints" / "last.pt")
+    assert not all(torch.equal(fresh["state_dict"][k], source["state_dict"][k]) for k in weights)
+
+
+def test_init_weights_of_another_architecture_stops(adam_run, toy_root, tmp_path):
+    with pytest.raises(ValueError, match="is not this run's"):  # 3 in-plane bins against the checkpoint's 5
+        train_run(tmp_path / "tuned", toy_root, "train.steps=1", "views.inplane_step_deg=30",
+                  f"init_weights={adam_run / 'checkpoints' / 'last.pt'}")
