@@ -61,6 +61,7 @@ NON_MAIN_RANK_OVERRIDES = ["hydra.run.dir=.", "hydra.output_subdir=null", "hydra
 # (a run may continue on another machine; the meshes are compared through the checkpoint's objects)
 # (online and pregenerated batches are the same scenes; composed ones differ by their compose settings);
 # camera says where the intrinsics come from: what they are, the meta's K, is compared
+CUTOUT_KEYS = ("cutout_dir", "cutout_p", "max_cutouts")  # data.compose's, compared only where cut-outs are on
 RUNTIME_DATA_KEYS = ("root", "folder", "batches", "background_dir", "workers", "camera", "compose.cache_dir",
                      "compose.workers", "compose.prefetch")
 
@@ -76,10 +77,15 @@ def architecture_config(model_cfg: DictConfig, num_classes: int, num_views: int,
 
 def data_settings(data_cfg: DictConfig) -> dict:
     """The data group as checkpoints keep it for resume checks: resolved, without ``RUNTIME_DATA_KEYS``, and
-    without ``compose`` unless the batches are composed (an experiment's compose settings are unused then)."""
+    without ``compose`` unless the batches are composed (an experiment's compose settings are unused then), and
+    without the cut-out keys (``CUTOUT_KEYS``) while cut-outs are off, so files from before them resume."""
     settings = OmegaConf.to_container(data_cfg, resolve=True)
     if batch_source(settings.get("batches"), settings.get("compose"), settings.get("folder")) != "composed":
         settings.pop("compose", None)
+    compose = settings.get("compose") or {}
+    if not (compose.get("cutout_dir") and compose.get("cutout_p")):  # no cut-outs: the data of files from before them
+        for key in CUTOUT_KEYS:
+            compose.pop(key, None)
     for dotted in RUNTIME_DATA_KEYS:
         *parents, key = dotted.split(".")
         group = settings
