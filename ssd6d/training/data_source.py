@@ -247,7 +247,8 @@ class SyntheticTrainingData:
                                         seed=self.seed, **_given(self.compose, max_images="max_backgrounds"))
         cutout_dir = self.compose.get("cutout_dir")
         cutouts = (load_cutouts(Path(cutout_dir).expanduser(), seed=self.seed,
-                                **_given(self.compose, max_images="max_cutouts")) if cutout_dir else None)
+                                **_given(self.compose, max_images="max_cutouts"))
+                   if cutout_dir and config.cutout_p > 0 else None)  # none read while they are off
         return SceneComposer(self.view_bank(), self.labeler, backgrounds, torch.from_numpy(K), config, device,
                              cutouts)
 

@@ -32,9 +32,16 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from ssd6d.model.box_pose import TRAINING_JITTER
-from ssd6d.model.checkpoint import complete_model_config, read_checkpoint, save_checkpoint
+from ssd6d.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 from ssd6d.training.batches import TrainingBatch, instance_pose_targets
-from ssd6d.training.checkpoints import BEST, CHECKPOINT_DIR, LAST, PREVIOUS, check_resumable
+from ssd6d.training.checkpoints import (
+    BEST,
+    CHECKPOINT_DIR,
+    LAST,
+    PREVIOUS,
+    check_resumable,
+    fixed_setting_changes,
+)
 from ssd6d.training.distributed import (
     DistributedContext,
     any_rank,
@@ -170,15 +177,16 @@ class Trainer:
                 print(f"resume: {change}")
 
     def start_from_weights(self, path: str | Path) -> None:
-        """Start from the network weights of checkpoint ``path`` (a fine-tune): they must be of this run's
-        architecture and labels (``model_config``, the same objects); optimiser, schedule and step stay new."""
+        """Start from the network weights of checkpoint ``path`` (a fine-tune): its architecture, labels and
+        objects must be this run's, as a resume's (``fixed_setting_changes``; the data may differ); optimiser,
+        schedule and step stay new."""
         payload = read_checkpoint(path, map_location=self.context.device)
-        saved, objects = complete_model_config(payload["model_config"]), list(payload["meta"]["obj_ids"])
-        if saved != complete_model_config(self.model_config) or objects != list(self.meta["obj_ids"]):
-            raise ValueError(f"init_weights={path}: its network ({saved}, objects {objects}) is not this run's "
-                             f"({self.model_config}, objects {self.meta['obj_ids']})")
-        state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
-        unwrap_model(self.model).load_state_dict(state)
+        changes = fixed_setting_changes(payload, self.model_config, self.meta, None, self.objects)
+        if changes:
+            listed = "; ".join(f"{key}: {old!r} in the checkpoint, {new!r} configured" for key, old, new in changes)
+            raise ValueError(f"init_weights={path}: its network is not this run's: {listed}")
+        network = model_from_checkpoint(payload, self.context.device, str(path))  # float32, its fit checked
+        unwrap_model(self.model).load_state_dict(network.state_dict())
         if self.context.is_main:
             print(f"init_weights: the network starts from {path}")
 

@@ -112,8 +112,7 @@ def test_cutouts_replace_the_share_of_distractors_asked_for_and_draw_nothing_whe
     half = _composer(bank_and_labeler, cutouts, distractor_size=(0.3, 0.3), cutout_p=0.5)
     layers = half.distractors(torch.Generator().manual_seed(1), 200)
     alpha = layers[:, 3]
-    # an opaque square's alpha is 1 over its inside and has only its edge's pixels in between; random shapes
-    # are of random area and outline: their colour comes from the (black) backgrounds
+    # the random shapes are filled with the (black) backgrounds, the cut-outs are grey: colour tells them apart
     pasted = layers[:, :3].flatten(1).amax(1) > 0.1
     assert 0.35 < pasted.float().mean() < 0.65
     assert (alpha.flatten(1).amax(1) > 0.99).all()
