@@ -155,7 +155,8 @@ def detect_stages(detector: HypothesisDetector, rgb: np.ndarray, K: np.ndarray,
     if refine.mode == "none" or len(network) == 0:
         return network, network
     selection = refine_and_select(image, torch.as_tensor(K), network.pool_R, network.pool_t,
-                                  network.obj_ids.tolist(), templates, refine, depth=depth)
+                                  network.obj_ids.tolist(), templates, refine, depth=depth,
+                                  detection_scores=network.scores)
     refined = replace(network, pool_R=selection.pool_R.to(network.pool_R.dtype),
                       pool_t=selection.pool_t.to(network.pool_t.dtype),
                       pool_scores=network.pool_scores.gather(1, selection.kept), best=selection.index)

@@ -50,3 +50,10 @@ polish:                  # rgb: a last polish of each chosen pose on sharper edg
   n_rounds: 4            # ... then this many rounds of the rgb refinement, narrower (0 = none)
   search_radius: [6, 3]
   robust_scale: [3.0, 1.5]
+occlusion:               # rgb: a second pass for detections that nearer ones hide (their hidden contour left out)
+  active: false
+  min_score: 0.3         # occluders: detections scored at least this (after rescoring) ...
+  min_hidden: 0.1        # ... that hide at least this share of the chosen contour
+  max_cover: 0.5         # an occluder covering more of the silhouette than this is taken for a duplicate
+  depth_margin: 0.02     # nearer by more than this share of the depth
+  closing: 1.0           # silhouettes: surface points closed by this times their spacing

@@ -123,6 +123,29 @@ class PolishConfig:
 
 
 @dataclass(frozen=True)
+class OcclusionConfig:
+    """A second pass for the objects other detections hide (RGB mode; ``ssd6d.refine.occlusion``). With
+    ``active``, once every detection has a chosen pose, a detection whose chosen contour lies for at least
+    ``min_hidden`` of its points inside the silhouettes of its occluders (detections scored at least
+    ``min_score``, after rescoring, and nearer by more than ``depth_margin`` of its depth; not one that covers
+    more than ``max_cover`` of its own silhouette, most likely a second detection of the same thing) has its
+    pool refined and verified again with those points left out. Silhouettes are the templates' visible surface
+    points, closed by ``closing`` times their spacing."""
+
+    active: bool = False
+    min_score: float = 0.3
+    min_hidden: float = 0.1
+    max_cover: float = 0.5
+    depth_margin: float = 0.02
+    closing: float = 1.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.min_hidden <= 1.0 or not 0.0 <= self.max_cover <= 1.0 or self.closing <= 0.0:
+            raise ValueError(f"refine.occlusion: min_hidden and max_cover must be in [0, 1] and closing > 0, got "
+                             f"{self.min_hidden}, {self.max_cover}, {self.closing}")
+
+
+@dataclass(frozen=True)
 class RefineConfig:
     """mode: none | rgb | rgbd. verify: rgb | rgbd | None (rgbd when there is depth). keep_input: also score
     the input poses and keep, per hypothesis, the refined pose only where it scores at least as well (a
@@ -141,7 +164,8 @@ class RefineConfig:
     0.385 against 0.380; preselect 12: 0.344, a third of the refinement). edge_sigma:
     Gaussian sigma (pixels) of the scene edges. max_depth_jump: metres; a 3x3 depth neighbourhood spanning
     more straddles an occlusion boundary and gives no normal. cache_dir: where templates are cached (None:
-    rebuilt every time). polish: ``PolishConfig``, a last polish of the chosen poses."""
+    rebuilt every time). polish: ``PolishConfig``, a last polish of the chosen poses. occlusion:
+    ``OcclusionConfig``, a second pass for the detections that others hide."""
 
     mode: str = "rgb"
     verify: str | None = None
@@ -159,6 +183,7 @@ class RefineConfig:
     rgbd: RgbdRefineConfig = field(default_factory=RgbdRefineConfig)
     scores: VerifyConfig = field(default_factory=VerifyConfig)
     polish: PolishConfig = field(default_factory=PolishConfig)
+    occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
 
     def __post_init__(self):
         if self.mode not in REFINE_MODES:
@@ -189,7 +214,7 @@ class RefineConfig:
 
 
 _NESTED = {"templates": TemplateConfig, "rgb": RgbRefineConfig, "rgbd": RgbdRefineConfig, "scores": VerifyConfig,
-           "polish": PolishConfig}
+           "polish": PolishConfig, "occlusion": OcclusionConfig}
 
 
 def _build(cls, values: dict[str, Any]):

@@ -25,6 +25,7 @@ from ssd6d.geometry.camera import MIN_Z, transform_points
 from ssd6d.refine.config import RgbRefineConfig
 from ssd6d.refine.edges import EdgeMap, image_edges, search_along_normals
 from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_hypotheses, check_image, reset_failed
+from ssd6d.refine.occlusion import Hidden
 from ssd6d.refine.robust_lm import inlier_rms, robust_lm
 from ssd6d.refine.templates import Templates
 
@@ -97,6 +98,7 @@ def refine_rgb(
     config: RgbRefineConfig = RgbRefineConfig(),
     edges: EdgeMap | None = None,
     edge_sigma: float = 1.0,
+    hidden: Hidden | None = None,
 ) -> RefineResult:
     """Refine all hypotheses of one RGB image together by contour-to-edge alignment.
 
@@ -106,6 +108,7 @@ def refine_rgb(
             ``min_correspondences`` matched points in any round is returned unchanged, flagged
             FEW_CORRESPONDENCES (OUTSIDE_IMAGE when fewer contour points than that project into the image).
         edges: precomputed ``image_edges(image, edge_sigma)`` (e.g. shared with ``verify_rgb``).
+        hidden: regions hidden from each hypothesis (``occlusion.Hidden``); contour points there search no edge.
     Returns:
         RefineResult; n_correspondences and residual (pixels) of each hypothesis's last refined round.
     """
@@ -132,9 +135,10 @@ def refine_rgb(
             status[inside.sum(1) < c.min_correspondences] = RefineStatus.OUTSIDE_IMAGE
         active = status == RefineStatus.OK
         normals = F.normalize(project_model_points(R, t, tips, K) - uv, dim=-1, eps=1e-12)
-        offset, found = search_along_normals(
-            edges, uv, normals, point_valid & active[:, None], radius, c.min_magnitude, c.min_abs_cos
-        )
+        searched = point_valid & active[:, None]
+        if hidden is not None:
+            searched &= ~hidden.at(uv)
+        offset, found = search_along_normals(edges, uv, normals, searched, radius, c.min_magnitude, c.min_abs_cos)
         count = found.sum(1)
         status[active & (count < c.min_correspondences)] = RefineStatus.FEW_CORRESPONDENCES
         active = status == RefineStatus.OK

@@ -8,7 +8,7 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; see ``hypothese
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import torch
 from torch import Tensor
@@ -18,6 +18,7 @@ from ssd6d.refine.contour import refine_rgb
 from ssd6d.refine.edges import image_edges
 from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_depth, check_image
 from ssd6d.refine.icp import refine_rgbd, scene_surface
+from ssd6d.refine.occlusion import Hidden, hidden_regions, hidden_share
 from ssd6d.refine.templates import Templates
 from ssd6d.refine.verify import verify_rgb, verify_rgbd
 
@@ -87,6 +88,8 @@ def refine_and_select(
     templates: Templates,
     config: RefineConfig = RefineConfig(),
     depth: Tensor | None = None,
+    hidden: Tensor | None = None,
+    detection_scores: Tensor | None = None,
 ) -> Selection:
     """Refine (``config.mode`` none, rgb or rgbd), score (``config.verify``) and select hypothesis pools.
 
@@ -97,6 +100,10 @@ def refine_and_select(
             its refined pose only where that scores at least as well (a refinement pulled onto clutter is
             undone).
         depth: (H, W) metres, required by mode or verify "rgbd".
+        hidden: (N, H, W) bool, regions hidden from each detection (``occlusion.hidden_regions``): its contour
+            points there are left out of the RGB refinement and verification.
+        detection_scores: (N,) the detections' scores, which ``config.occlusion``'s second pass needs (it is
+            skipped without them).
         With ``config.depth_search`` each hypothesis refined by mode "rgb" then takes the depth (along its
         ray) that verifies best (rgbd's ICP measures depth; mode "none" keeps the input poses as they are), and
         with ``config.polish`` each chosen one is polished on sharper edges (its score, which rescoring reads,
@@ -110,6 +117,7 @@ def refine_and_select(
     if depth is None and "rgbd" in (mode, verify):
         raise ValueError(f"refine mode {mode!r}, verify {verify!r} needs a depth map, got depth=None")
     R, t, obj_ids = _check_pool(R, t, obj_ids)
+    R_in, t_in = R, t
     n, p = R.shape[:2]
     image = check_image(image)
     # the scene's edges and depth surface are computed once and shared by refinement and both verifications
@@ -119,11 +127,16 @@ def refine_and_select(
         depth = check_depth(depth)
         scene = scene_surface(depth, torch.as_tensor(K, dtype=torch.float64).reshape(3, 3), config.max_depth_jump)
 
+    def hidden_from(count: int) -> Hidden | None:
+        """the regions hidden from ``count`` hypotheses, each detection's in a row"""
+        return None if hidden is None else Hidden(hidden, torch.arange(n).repeat_interleave(count // max(n, 1)))
+
     def scores(R_: Tensor, t_: Tensor, factors: Tensor | None = None) -> Tensor:
         """(N,), or with depth ``factors`` (F,) (F, N) with t scaled by each"""
         ids = [obj_id for obj_id in obj_ids for _ in range(len(R_) // max(n, 1))]  # the pool, or its preselection
         if verify == "rgb":
-            return verify_rgb(image, K, R_, t_, ids, templates, config.scores, edges=edges, depth_factors=factors)
+            return verify_rgb(image, K, R_, t_, ids, templates, config.scores, edges=edges, depth_factors=factors,
+                              hidden=hidden_from(len(R_)))
         if factors is not None:
             return torch.stack([scores(R_, t_ * f) for f in factors.tolist()])
         return verify_rgbd(depth, K, R_, t_, ids, templates, config.scores, config.max_depth_jump, scene)
@@ -135,7 +148,8 @@ def refine_and_select(
     flat_ids = [obj_id for obj_id in obj_ids for _ in range(p)]
     flat_R, flat_t = R.reshape(n * p, 3, 3), t.reshape(n * p, 3)
     if mode == "rgb":
-        refined = refine_rgb(image, K, flat_R, flat_t, flat_ids, templates, config.rgb, edges=edges)
+        refined = refine_rgb(image, K, flat_R, flat_t, flat_ids, templates, config.rgb, edges=edges,
+                             hidden=hidden_from(n * p))
     elif mode == "rgbd":
         refined = refine_rgbd(depth, K, flat_R, flat_t, flat_ids, templates, config.rgbd, config.max_depth_jump,
                               scene)
@@ -160,9 +174,34 @@ def refine_and_select(
     if config.polish.active and mode == "rgb" and n:
         pool_R, pool_t = pool_R.clone(), pool_t.clone()
         pool_R[rows, index], pool_t[rows, index] = polished(image, K, pool_R[rows, index], pool_t[rows, index],
-                                                            obj_ids, templates, config)
-    return Selection(pool_R[rows, index], pool_t[rows, index], pool_score[rows, index], index,
-                     pool_status[rows, index], pool_R, pool_t, pool_score, pool_status, kept)
+                                                            obj_ids, templates, config, hidden_from(n))
+    selection = Selection(pool_R[rows, index], pool_t[rows, index], pool_score[rows, index], index,
+                          pool_status[rows, index], pool_R, pool_t, pool_score, pool_status, kept)
+    if config.occlusion.active and mode == "rgb" and hidden is None and detection_scores is not None and n > 1:
+        selection = _occlusion_pass(image, K, R_in, t_in, obj_ids, templates, config, selection, detection_scores)
+    return selection
+
+
+def _occlusion_pass(image: Tensor, K: Tensor, R: Tensor, t: Tensor, obj_ids: list[int], templates: Templates,
+                    config: RefineConfig, selection: Selection, detection_scores: Tensor) -> Selection:
+    """``selection`` with the pools of the detections that others hide (``config.occlusion``) refined and
+    verified again from R (N, P, 3, 3), t (N, P, 3) with their hidden contour points left out."""
+    occlusion, K = config.occlusion, torch.as_tensor(K, dtype=torch.float64).reshape(3, 3)
+    scores = detection_scores.double() * (selection.score if config.rescore else 1.0)
+    hidden = hidden_regions(templates, obj_ids, selection.R, selection.t, scores, K, tuple(image.shape[1:]),
+                            occlusion.min_score, occlusion.depth_margin, occlusion.max_cover, occlusion.closing)
+    share = hidden_share(templates, obj_ids, selection.R, selection.t, K, hidden)
+    again = (share >= occlusion.min_hidden).nonzero()[:, 0]
+    if not len(again):
+        return selection
+    redone = refine_and_select(image, K, R[again], t[again], [obj_ids[i] for i in again.tolist()], templates,
+                               config, hidden=hidden[again])
+    merged = {}
+    for f in fields(Selection):
+        value = getattr(selection, f.name).clone()
+        value[again] = getattr(redone, f.name).to(value.dtype)
+        merged[f.name] = value
+    return Selection(**merged)
 
 
 def preselected(R: Tensor, t: Tensor, scores, config: RefineConfig) -> tuple[Tensor, Tensor, Tensor]:
@@ -183,22 +222,24 @@ def preselected(R: Tensor, t: Tensor, scores, config: RefineConfig) -> tuple[Ten
 
 
 def polished(image: Tensor, K: Tensor, R: Tensor, t: Tensor, obj_ids: Sequence[int], templates: Templates,
-             config: RefineConfig) -> tuple[Tensor, Tensor]:
+             config: RefineConfig, hidden: Hidden | None = None) -> tuple[Tensor, Tensor]:
     """Poses R (N, 3, 3), t (N, 3) polished as ``config.polish`` says (``PolishConfig``): the depth along each
-    ray that verifies best on sharper edges, then a narrower RGB refinement kept where it verifies as well."""
+    ray that verifies best on sharper edges, then a narrower RGB refinement kept where it verifies as well
+    (``hidden``: regions hidden from each pose, as in ``refine_and_select``)."""
     polish, obj_ids = config.polish, list(obj_ids)
     edges = image_edges(image, polish.edge_sigma)
     verify = replace(config.scores, full_magnitude=polish.full_magnitude)
 
     def scores(R_: Tensor, t_: Tensor, factors: Tensor | None = None) -> Tensor:
-        return verify_rgb(image, K, R_, t_, obj_ids, templates, verify, edges=edges, depth_factors=factors)
+        return verify_rgb(image, K, R_, t_, obj_ids, templates, verify, edges=edges, depth_factors=factors,
+                          hidden=hidden)
 
     if polish.depth_search:
         t, _ = best_verified_depth(R, t, scores(R, t), scores, depth_factors(polish.depth_search, polish.depth_step))
     if polish.n_rounds:
         rgb = replace(config.rgb, n_rounds=polish.n_rounds, search_radius=polish.search_radius,
                       robust_scale=polish.robust_scale)
-        refined = refine_rgb(image, K, R, t, obj_ids, templates, rgb, edges=edges)
+        refined = refine_rgb(image, K, R, t, obj_ids, templates, rgb, edges=edges, hidden=hidden)
         better = scores(refined.R, refined.t) >= scores(R, t)
         R = torch.where(better[:, None, None], refined.R.to(R), R)
         t = torch.where(better[:, None], refined.t.to(t), t)

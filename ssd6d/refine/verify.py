@@ -32,6 +32,7 @@ from ssd6d.refine.contour import pinhole, points_in_image
 from ssd6d.refine.edges import EdgeMap, image_edges, sample_edge_map
 from ssd6d.refine.hypotheses import check_depth, check_hypotheses, check_image
 from ssd6d.refine.icp import pixel_index, scene_surface
+from ssd6d.refine.occlusion import Hidden
 from ssd6d.refine.templates import Templates
 
 
@@ -41,14 +42,16 @@ def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
 
 
 def _edge_agreement(rotated: Tensor, rotated_tips: Tensor, valid: Tensor, moved: Tensor, K: Tensor,
-                    edges: EdgeMap, config: VerifyConfig) -> tuple[Tensor, Tensor]:
+                    edges: EdgeMap, config: VerifyConfig, hidden: Hidden | None = None) -> tuple[Tensor, Tensor]:
     """Per point (N, M), float64 ``|cos|`` x saturated magnitude of the scene's edge at model points already
     rotated into the camera frame (their tips too) and moved by ``moved`` (N, 1, 3), and whether it counts
-    (bool: valid, in front of the camera and inside the image)."""
+    (bool: valid, in front of the camera, inside the image and not where ``hidden`` says it is hidden)."""
     points = rotated + moved
     uv, tip_uv = pinhole(points, K), pinhole(rotated_tips + moved, K)
     normals = F.normalize(tip_uv - uv, dim=-1, eps=1e-12)
     inside = points_in_image(uv, valid & (points[..., 2] > MIN_Z), edges.magnitude.shape)
+    if hidden is not None:
+        inside &= ~hidden.at(uv)
     magnitude, direction = sample_edge_map(edges, uv)
     abs_cos = (direction.double() * normals).sum(-1).abs()
     strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
@@ -66,11 +69,13 @@ def verify_rgb(
     edges: EdgeMap | None = None,
     edge_sigma: float = 1.0,
     depth_factors: Tensor | None = None,
+    hidden: Hidden | None = None,
 ) -> Tensor:
     """RGB contour-orientation score (N,) float64 in [0, 1] of hypotheses R (N, 3, 3), t (N, 3) in image
     (3, H, W); see the module docstring. edges: precomputed ``image_edges(image, edge_sigma)``.
     depth_factors: (F,) scores (F, N) of each hypothesis with t scaled by each factor instead: moving along
-    its ray keeps the direction it is seen from, so its template and rotated points are gathered once."""
+    its ray keeps the direction it is seen from, so its template and rotated points are gathered once.
+    hidden: regions hidden from each hypothesis (``occlusion.Hidden``); points there do not count."""
     image = check_image(image)
     image_size = tuple(image.shape[1:])
     K, R, t, obj_ids = check_hypotheses(K, R, t, obj_ids, image_size)
@@ -87,7 +92,8 @@ def verify_rgb(
     for factor in factors.tolist():
         total, count = torch.zeros(len(R), dtype=torch.float64), torch.zeros(len(R), dtype=torch.float64)
         for points, tips, valid, weight in rotated:
-            agreement, inside = _edge_agreement(points, tips, valid, t[:, None, :] * factor, K, edges, config)
+            agreement, inside = _edge_agreement(points, tips, valid, t[:, None, :] * factor, K, edges, config,
+                                             hidden)
             total = total + weight * (agreement * inside).sum(1)
             count = count + weight * inside.sum(1)
         scores.append(total / count.clamp(min=1e-12))  # 0 where no point counts

@@ -187,8 +187,8 @@ def test_diagnose_with_a_first_hypothesis_verification_reports_chosen_equal_to_t
                                                                                    monkeypatch):
     from ssd6d import pipeline
 
-    def first_hypothesis(image, K, R, t, obj_ids, templates, config, depth=None):
-        selection = real(image, K, R, t, obj_ids, templates, config, depth)
+    def first_hypothesis(image, K, R, t, obj_ids, templates, config, depth=None, **options):
+        selection = real(image, K, R, t, obj_ids, templates, config, depth, **options)
         selection.index = torch.zeros_like(selection.index)
         selection.pool_R, selection.pool_t = R.double(), t.double()  # and no refinement at all
         return selection
