@@ -56,4 +56,4 @@ occlusion:               # rgb: a second pass for detections that nearer ones hi
   min_hidden: 0.1        # ... that hide at least this share of the chosen contour
   max_cover: 0.5         # an occluder covering more of the silhouette than this is taken for a duplicate
   depth_margin: 0.02     # nearer by more than this share of the depth
-  closing: 1.0           # silhouettes: surface points closed by this times their spacing
+  closing: 1.0           # silhouettes: template points closed by this times their spacing

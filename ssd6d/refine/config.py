@@ -130,7 +130,7 @@ class OcclusionConfig:
     ``min_score``, after rescoring, and nearer by more than ``depth_margin`` of its depth; not one that covers
     more than ``max_cover`` of its own silhouette, most likely a second detection of the same thing) has its
     pool refined and verified again with those points left out. Silhouettes are the templates' visible surface
-    points, closed by ``closing`` times their spacing."""
+    and contour points, closed by ``closing`` times the surface points' spacing."""
 
     active: bool = False
     min_score: float = 0.3

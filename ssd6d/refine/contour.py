@@ -16,6 +16,7 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera, pixels; see ``h
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
@@ -25,9 +26,11 @@ from ssd6d.geometry.camera import MIN_Z, transform_points
 from ssd6d.refine.config import RgbRefineConfig
 from ssd6d.refine.edges import EdgeMap, image_edges, search_along_normals
 from ssd6d.refine.hypotheses import RefineResult, RefineStatus, check_hypotheses, check_image, reset_failed
-from ssd6d.refine.occlusion import Hidden
 from ssd6d.refine.robust_lm import inlier_rms, robust_lm
 from ssd6d.refine.templates import Templates
+
+if TYPE_CHECKING:  # occlusion builds on this module's projections
+    from ssd6d.refine.occlusion import Hidden
 
 
 def pinhole(points: Tensor, K: Tensor) -> Tensor:

@@ -2,8 +2,8 @@
 
 In a cluttered image a partly hidden object's outline runs, where it is hidden, over its occluder: those contour
 points meet the occluder's edges, which pull the refinement and score wrong poses as well as right ones. Once
-every detection has a chosen pose, each one's silhouette is known (its template's visible surface points,
-splatted and closed); a detection's contour points that fall inside the silhouette of another detection nearer
+every detection has a chosen pose, each one's silhouette is known (its template's visible surface and contour
+points, splatted and closed); a detection's contour points that fall inside the silhouette of another detection nearer
 to the camera are left out of its refinement and verification (``Hidden``).
 
 Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera, pixels; see ``hypotheses``.
@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ssd6d.geometry.camera import MIN_Z, transform_points
+from ssd6d.refine.contour import pinhole, points_in_image
 from ssd6d.refine.templates import Templates
 
 
@@ -47,10 +48,9 @@ def silhouettes(templates: Templates, obj_ids: Sequence[int], R: Tensor, t: Tens
     contour, _, contour_valid = templates.contour(obj_ids, R, t)
     X, valid = torch.cat([surface, contour], 1), torch.cat([surface_valid, contour_valid], 1)
     p = transform_points(R.double(), t.double(), X)
-    uv = p[..., :2] / p[..., 2:].clamp(min=MIN_Z) * K.diagonal()[:2] + K[:2, 2]
+    uv = pinhole(p, K)
     pixel = uv.round().long()
-    inside = valid & (p[..., 2] > MIN_Z) & (pixel[..., 0] >= 0) & (pixel[..., 0] < width) \
-        & (pixel[..., 1] >= 0) & (pixel[..., 1] < height)
+    inside = points_in_image(uv, valid & (p[..., 2] > MIN_Z), image_size)
     masks = torch.zeros(len(R), height * width)
     rows = torch.arange(len(R))[:, None].expand_as(inside)
     masks[rows[inside], (pixel[..., 1] * width + pixel[..., 0])[inside]] = 1.0
@@ -96,9 +96,7 @@ def hidden_share(templates: Templates, obj_ids: Sequence[int], R: Tensor, t: Ten
     """(N,) float64: the share of each pose's contour points in the image that lie in its ``hidden`` (N, H, W)."""
     X, _, valid = templates.contour(obj_ids, R, t)
     p = transform_points(R.double(), t.double(), X)
-    uv = p[..., :2] / p[..., 2:].clamp(min=MIN_Z) * K.diagonal()[:2] + K[:2, 2]
-    height, width = hidden.shape[1:]
-    inside = valid & (p[..., 2] > MIN_Z) & (uv[..., 0] >= 0) & (uv[..., 0] <= width - 1) & (uv[..., 1] >= 0) \
-        & (uv[..., 1] <= height - 1)
+    uv = pinhole(p, K)
+    inside = points_in_image(uv, valid & (p[..., 2] > MIN_Z), tuple(hidden.shape[1:]))
     covered = Hidden(hidden, torch.arange(len(R))).at(uv) & inside
     return covered.sum(1).double() / inside.sum(1).clamp(min=1)

@@ -21,6 +21,7 @@ Conventions: metres, ``x_cam = R @ x_model + t``, OpenCV camera; see ``hypothese
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
@@ -32,8 +33,10 @@ from ssd6d.refine.contour import pinhole, points_in_image
 from ssd6d.refine.edges import EdgeMap, image_edges, sample_edge_map
 from ssd6d.refine.hypotheses import check_depth, check_hypotheses, check_image
 from ssd6d.refine.icp import pixel_index, scene_surface
-from ssd6d.refine.occlusion import Hidden
 from ssd6d.refine.templates import Templates
+
+if TYPE_CHECKING:  # occlusion builds on this module's projections
+    from ssd6d.refine.occlusion import Hidden
 
 
 def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
