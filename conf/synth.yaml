@@ -39,6 +39,10 @@ scene:
   photometric: false     # the training's photometric augmentation (conf/augment/photometric's defaults)
   outline_noise: 0.0     # px: the image warped by a smooth random field of this std per axis, so that outlines are
   outline_noise_scale: 96.0  # not pixel-exact, as on real photos; drawn this many px apart (SceneConfig)
+  cutout_dir: null       # a folder of cut-outs (RGBA PNGs, e.g. /usr/share/tuxpaint/stamps) pasted behind the objects ...
+  max_cutouts: 0         # ... 0..N per scene, ...
+  cutout_size: [30, 150] # ... this many pixels on their longer side, ...
+  cutout_split: held_out # ... from this split of the folder (ssd6d.data.cutouts: every 10th picture is held out)
 
 hydra:
   run:

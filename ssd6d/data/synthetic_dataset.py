@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ssd6d.data.bop import ObjectModel
-from ssd6d.data.synthetic_scenes import SceneGenerator, SynthScene
+from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator, SynthScene
 from ssd6d.io import write_atomic
 
 MANIFEST = "ssd6d_synth.json"
@@ -56,13 +56,15 @@ def model_fingerprints(models: dict[int, ObjectModel]) -> dict[str, str]:
     return fingerprints
 
 
-def _manifest_differences(existing: dict, manifest: dict, prefix: str = "") -> list[str]:
-    """``"key: old there, new now"`` for every differing key, nested dicts by their dotted keys."""
+def _manifest_differences(existing: dict, manifest: dict, defaults: dict, prefix: str = "") -> list[str]:
+    """``"key: old there, new now"`` for every differing key, nested dicts by their dotted keys. A key that
+    ``existing`` lacks but ``defaults`` holds is a setting added since that manifest was written: it was made
+    with the setting's default."""
     out = []
     for key in sorted(set(existing) | set(manifest)):
-        old, new = existing.get(key, "not recorded"), manifest.get(key, "not given")
+        old, new = existing.get(key, defaults.get(key, "not recorded")), manifest.get(key, "not given")
         if isinstance(old, dict) and isinstance(new, dict):
-            out += _manifest_differences(old, new, f"{prefix}{key}.")
+            out += _manifest_differences(old, new, defaults.get(key) or {}, f"{prefix}{key}.")
         elif old != new:
             out.append(f"{prefix}{key}: {old} there, {new} now")
     return out
@@ -71,7 +73,8 @@ def _manifest_differences(existing: dict, manifest: dict, prefix: str = "") -> l
 def _check_manifest(root: Path, manifest: dict) -> None:
     path = root / MANIFEST
     if path.is_file():
-        differences = _manifest_differences(json.loads(path.read_text()), manifest)
+        defaults = json.loads(json.dumps({"scene_config": asdict(SceneConfig())}))
+        differences = _manifest_differences(json.loads(path.read_text()), manifest, defaults)
         if differences:
             raise ValueError(
                 f"{root} holds a synthetic dataset made with other arguments ({'; '.join(differences)}); resume "

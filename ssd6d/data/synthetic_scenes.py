@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import trimesh
+from kornia.geometry.transform import rotate
 
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
@@ -90,6 +91,15 @@ class SceneConfig:
     # pixels apart, so no rigid pose aligns an outline exactly. The labels are those of the unwarped render.
     outline_noise: float = 0.0
     outline_noise_scale: float = 96.0
+    # Clutter that looks like things: 0..max_cutouts pictures of other things (``ssd6d.data.cutouts``; split
+    # cutout_split of the folder cutout_dir) pasted on the background, behind the objects, each turned at random
+    # and cutout_size pixels on its longer side. Real photos' clutter is mistaken for the objects far more often
+    # than rendered shapes are; held-out scenes with these show that failure (cut-outs of "held_out" were never
+    # trained on).
+    cutout_dir: str | None = None
+    max_cutouts: int = 0
+    cutout_size: tuple[int, int] = (30, 150)
+    cutout_split: str = "held_out"
 
     def __post_init__(self):
         check_counts_and_distances(self.min_objects, self.max_objects, self.distance_range)
@@ -101,6 +111,10 @@ class SceneConfig:
         if self.max_distractors < 0 or not 0 < lo <= hi:
             raise ValueError(f"need max_distractors >= 0 and 0 < distractor_size[0] <= [1] metres, got "
                              f"{self.max_distractors}, {self.distractor_size}")
+        if self.max_cutouts < 0 or (self.max_cutouts and not self.cutout_dir) or not 0 < self.cutout_size[0] <= \
+                self.cutout_size[1]:
+            raise ValueError(f"need max_cutouts >= 0 (> 0 only with a cutout_dir) and 0 < cutout_size[0] <= [1] "
+                             f"pixels, got {self.max_cutouts}, {self.cutout_dir!r}, {self.cutout_size}")
         object.__setattr__(self, "views", ViewConfig.of(self.views))  # a conf/views mapping is accepted
 
 
@@ -251,6 +265,7 @@ class SceneGenerator:
         self._renderer_pid = None
         self._surface_samples: dict[int, np.ndarray] = {}
         self._photometric = None
+        self._cutouts = None
 
     def _check_objects_can_be_visible(self) -> None:
         """ValueError when no instance could ever keep ``min_visib_pixels``: every scene would come out empty.
@@ -296,7 +311,8 @@ class SceneGenerator:
         obj_ids = [self.obj_ids[i] for i in rng.integers(len(self.obj_ids), size=n)]
         R, t = sample_poses(rng, n, cfg, self.K, cluster=True)
         light = random_light(rng)
-        background = self.backgrounds.sample(rng, cfg.width, cfg.height)
+        background = self._with_cutouts(np.random.default_rng([seed, index, 2]),  # a stream of its own
+                                        self.backgrounds.sample(rng, cfg.width, cfg.height))
         clutter = self._distractors(rng, t)  # draws nothing without distractors: older streams stay as they were
 
         result = self._render(obj_ids, R, t, light, clutter)
@@ -346,6 +362,30 @@ class SceneGenerator:
         near = t_objects[rng.integers(len(t_objects), size=count)]
         t = near * rng.uniform(0.75, 1.05, size=(count, 1)) + np.pad(rng.normal(0.0, 0.06, (count, 2)), ((0, 0), (0, 1)))
         return ids, R, t
+
+    def _with_cutouts(self, rng: np.random.Generator, background: np.ndarray) -> np.ndarray:
+        """``background`` (H, W, 3) uint8 with 0..max_cutouts cut-outs pasted on it (``SceneConfig``)."""
+        cfg = self.config
+        if not cfg.max_cutouts:
+            return background
+        if self._cutouts is None:
+            from ssd6d.data.cutouts import load_cutouts
+
+            self._cutouts = load_cutouts(cfg.cutout_dir, size=max(cfg.cutout_size), split=cfg.cutout_split)
+        out = torch.from_numpy(background).permute(2, 0, 1).float()
+        H, W = background.shape[:2]
+        for _ in range(int(rng.integers(0, cfg.max_cutouts + 1))):
+            side = int(rng.integers(cfg.cutout_size[0], cfg.cutout_size[1] + 1))
+            picture = self._cutouts[int(rng.integers(len(self._cutouts)))].float()[None]
+            picture = rotate(picture, torch.tensor([float(rng.uniform(-180, 180))]))
+            picture = torch.nn.functional.interpolate(picture, size=(side, side), mode="bilinear",
+                                                      antialias=True, align_corners=False)[0]
+            x, y = int(rng.integers(-side // 2, W - side // 2)), int(rng.integers(-side // 2, H - side // 2))
+            x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + side, W), min(y + side, H)
+            piece = picture[:, y0 - y: y1 - y, x0 - x: x1 - x]
+            alpha = piece[3:] / 255.0  # premultiplied: colour + (1 - alpha) x what lies under it
+            out[:, y0:y1, x0:x1] = piece[:3] + (1 - alpha) * out[:, y0:y1, x0:x1]
+        return out.clamp(0, 255).round().byte().permute(1, 2, 0).numpy()
 
     def _render(self, obj_ids, R, t, light, clutter):
         """The objects (first) and the clutter rendered together, so that they occlude each other."""

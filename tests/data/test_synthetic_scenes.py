@@ -19,9 +19,16 @@ from torch.utils.data import DataLoader
 
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import load_frames, load_models, object_model_from_mesh
+from ssd6d.data.cutouts import HELD_OUT_EVERY
 from ssd6d.data.dataset import BopDetectionDataset, PoseLabeler, SyntheticSceneDataset, collate_detection
 from ssd6d.data.synthetic_dataset import write_synthetic_dataset
-from ssd6d.data.synthetic_scenes import SceneConfig, SceneGenerator, sample_poses, scaled_kinect_K, smoothly_warped
+from ssd6d.data.synthetic_scenes import (
+    SceneConfig,
+    SceneGenerator,
+    sample_poses,
+    scaled_kinect_K,
+    smoothly_warped,
+)
 from ssd6d.geometry.camera import box_from_points, project_points
 from ssd6d.geometry.rotation import geodesic_angle, nearest_view_inplane, ray_relative_rotation
 from ssd6d.geometry.views import ViewConfig
@@ -150,6 +157,21 @@ def test_rerun_with_other_arguments_is_refused(generator, tmp_path):
     with pytest.raises(ValueError, match="seed: 0 there, 5 now"):
         write_synthetic_dataset(tmp_path, generator, num_images=1, seed=5, progress=False)
 
+
+
+def test_a_dataset_written_before_a_setting_existed_resumes_at_its_default(tmp_path):
+    """A manifest without a scene setting added since (here the cut-outs') was made with its default: a resume
+    at the default goes on, one at another value is refused."""
+    write_synthetic_dataset(tmp_path, SceneGenerator(toy_models(), CONFIG), num_images=1, progress=False)
+    manifest = json.loads((tmp_path / "ssd6d_synth.json").read_text())
+    for key in ("cutout_dir", "max_cutouts", "cutout_size", "cutout_split"):
+        del manifest["scene_config"][key]
+    (tmp_path / "ssd6d_synth.json").write_text(json.dumps(manifest))
+    write_synthetic_dataset(tmp_path, SceneGenerator(toy_models(), CONFIG), num_images=1, progress=False)
+    assert len(load_frames(tmp_path, "train")) == 1
+    other = SceneConfig(**{**CONFIG.__dict__, "cutout_dir": str(tmp_path), "max_cutouts": 1})
+    with pytest.raises(ValueError, match=re.escape("scene_config.max_cutouts: 0 there, 1 now")):
+        write_synthetic_dataset(tmp_path, SceneGenerator(toy_models(), other), num_images=1, progress=False)
 
 def photo_folder(folder: Path) -> Path:
     folder.mkdir()
@@ -345,3 +367,34 @@ def test_clustered_scenes_gather_their_objects_and_leave_the_stream_alone_when_o
     assert np.array_equal(R0, R1) and np.array_equal(t0, t1)
     with pytest.raises(ValueError, match="cluster_p must be in"):
         SceneConfig(cluster_p=1.5)
+
+
+def test_cutouts_are_pasted_behind_the_objects_and_leave_the_scene_as_drawn(tmp_path):
+    """Cut-outs change only background pixels, by their premultiplied colour, and from a stream of their own."""
+    picture = np.zeros((40, 40, 4), np.uint8)
+    picture[8:32, 8:32] = (250, 0, 250, 255)  # magenta, which the toy objects and black backgrounds never show
+    (tmp_path / "cutouts").mkdir()
+    for i in range(HELD_OUT_EVERY + 1):  # the first is held out
+        Image.fromarray(picture).save(tmp_path / "cutouts" / f"p{i:02d}.png")
+    (tmp_path / "black").mkdir()
+    Image.fromarray(np.zeros((72, 96, 3), np.uint8)).save(tmp_path / "black" / "black.png")
+    black = BackgroundPool(tmp_path / "black")
+    plain = SceneGenerator(toy_models(), CONFIG, black)
+    pasted = SceneGenerator(toy_models(), SceneConfig(**{**CONFIG.__dict__, "cutout_dir": str(tmp_path / "cutouts"),
+                                                         "max_cutouts": 6, "cutout_size": (10, 30)}), black)
+    magenta = 0
+    for index in range(6):
+        a, b = pasted.generate(5, index), plain.generate(5, index)
+        np.testing.assert_array_equal(a.depth, b.depth)
+        assert [(i.obj_id, i.bbox_obj.tolist()) for i in a.instances] == [(i.obj_id, i.bbox_obj.tolist())
+                                                                            for i in b.instances]
+        objects = a.depth > 0
+        np.testing.assert_array_equal(a.rgb[objects], b.rgb[objects])  # behind the objects: never over them
+        assert (b.rgb[~objects] == 0).all()
+        changed = (a.rgb[~objects] != 0).any(-1)
+        tone = a.rgb[~objects][changed].astype(int)
+        assert (np.abs(tone[:, 0] - tone[:, 2]) <= 2).all() and (tone[:, 1] <= 2).all()  # premultiplied magenta
+        magenta += int(changed.sum())
+    assert magenta > 200
+    with pytest.raises(ValueError, match="max_cutouts"):
+        SceneConfig(max_cutouts=2)  # no folder
