@@ -33,6 +33,7 @@ from kornia.geometry.transform import rotate
 from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
 from ssd6d.data.camera import scale_intrinsics
+from ssd6d.data.cutouts import SPLITS as CUTOUT_SPLITS
 from ssd6d.data.textures import procedural_textures
 from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.camera import backproject_points, project_points, transform_points
@@ -112,9 +113,10 @@ class SceneConfig:
             raise ValueError(f"need max_distractors >= 0 and 0 < distractor_size[0] <= [1] metres, got "
                              f"{self.max_distractors}, {self.distractor_size}")
         if self.max_cutouts < 0 or (self.max_cutouts and not self.cutout_dir) or not 0 < self.cutout_size[0] <= \
-                self.cutout_size[1]:
-            raise ValueError(f"need max_cutouts >= 0 (> 0 only with a cutout_dir) and 0 < cutout_size[0] <= [1] "
-                             f"pixels, got {self.max_cutouts}, {self.cutout_dir!r}, {self.cutout_size}")
+                self.cutout_size[1] or self.cutout_split not in CUTOUT_SPLITS:
+            raise ValueError(f"need max_cutouts >= 0 (> 0 only with a cutout_dir), 0 < cutout_size[0] <= [1] pixels "
+                             f"and cutout_split in {CUTOUT_SPLITS}, got {self.max_cutouts}, {self.cutout_dir!r}, "
+                             f"{self.cutout_size}, {self.cutout_split!r}")
         object.__setattr__(self, "views", ViewConfig.of(self.views))  # a conf/views mapping is accepted
 
 

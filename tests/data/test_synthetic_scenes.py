@@ -398,3 +398,5 @@ def test_cutouts_are_pasted_behind_the_objects_and_leave_the_scene_as_drawn(tmp_
     assert magenta > 200
     with pytest.raises(ValueError, match="max_cutouts"):
         SceneConfig(max_cutouts=2)  # no folder
+    with pytest.raises(ValueError, match="cutout_split"):
+        SceneConfig(cutout_split="test")
