@@ -38,6 +38,15 @@ class Hidden(NamedTuple):
         return self.masks.reshape(len(self.masks), -1)[self.owner[:, None], v * width + u]
 
 
+def _projected(R: Tensor, t: Tensor, X: Tensor, valid: Tensor, K: Tensor,
+               image_size: tuple[int, int]) -> tuple[Tensor, Tensor]:
+    """Pixels uv (N, M, 2) of model points X (N, M, 3) under poses R, t, and whether each counts (valid, in front
+    of the camera and inside the image)."""
+    p = transform_points(R.double(), t.double(), X)
+    uv = pinhole(p, K)
+    return uv, points_in_image(uv, valid & (p[..., 2] > MIN_Z), image_size)
+
+
 def silhouettes(templates: Templates, obj_ids: Sequence[int], R: Tensor, t: Tensor, K: Tensor,
                 image_size: tuple[int, int], closing: float = 1.0) -> Tensor:
     """(N, H, W) bool silhouettes of poses R (N, 3, 3), t (N, 3): each template's visible surface and contour
@@ -46,11 +55,9 @@ def silhouettes(templates: Templates, obj_ids: Sequence[int], R: Tensor, t: Tens
     # the visible surface points fill the inside; the contour points (at the sub-pixel outline) its rim
     surface, _, surface_valid = templates.surface(obj_ids, R, t)
     contour, _, contour_valid = templates.contour(obj_ids, R, t)
-    X, valid = torch.cat([surface, contour], 1), torch.cat([surface_valid, contour_valid], 1)
-    p = transform_points(R.double(), t.double(), X)
-    uv = pinhole(p, K)
+    uv, inside = _projected(R, t, torch.cat([surface, contour], 1), torch.cat([surface_valid, contour_valid], 1), K,
+                            image_size)
     pixel = uv.round().long()
-    inside = points_in_image(uv, valid & (p[..., 2] > MIN_Z), image_size)
     masks = torch.zeros(len(R), height * width)
     rows = torch.arange(len(R))[:, None].expand_as(inside)
     masks[rows[inside], (pixel[..., 1] * width + pixel[..., 0])[inside]] = 1.0
@@ -95,8 +102,6 @@ def hidden_share(templates: Templates, obj_ids: Sequence[int], R: Tensor, t: Ten
                  hidden: Tensor) -> Tensor:
     """(N,) float64: the share of each pose's contour points in the image that lie in its ``hidden`` (N, H, W)."""
     X, _, valid = templates.contour(obj_ids, R, t)
-    p = transform_points(R.double(), t.double(), X)
-    uv = pinhole(p, K)
-    inside = points_in_image(uv, valid & (p[..., 2] > MIN_Z), tuple(hidden.shape[1:]))
+    uv, inside = _projected(R, t, X, valid, K, tuple(hidden.shape[1:]))
     covered = Hidden(hidden, torch.arange(len(R))).at(uv) & inside
     return covered.sum(1).double() / inside.sum(1).clamp(min=1)
