@@ -42,6 +42,7 @@ scores:                  # verification
   full_magnitude: 0.05
   max_depth_gap: 0.02
   interior_weight: 0.0   # each interior edge point's weight in the RGB score against a contour point's 1
+  cos_power: 1.0         # the RGB score's |cos| to this power: edges only roughly along the outline count less
 polish:                  # rgb: a last polish of each chosen pose on sharper edges (held-out synthetic LM-O: chosen
   depth_search: 0.0      # AR_MSSD 0.312 -> 0.362); its depth scaled by the best-verified factor in 1 +- this (0 = off) ...
   depth_step: 0.005

@@ -73,15 +73,20 @@ class VerifyConfig:
     (0.05 is a ~15 % contrast step). max_depth_gap: metres; a surface point farther than this from the scene
     depth does not agree in the RGB-D score. interior_weight: in the RGB score, each of the template's interior
     edge points (``TemplateConfig.interior_points``) counts this much against a contour point's 1 (0: the
-    outline alone)."""
+    outline alone). cos_power: the RGB score's ``|cos|`` is raised to this power, so an edge only roughly
+    along the outline counts less (textured clutter's randomly oriented edges score a mean ``|cos|^p`` of
+    2/pi = 0.64 at p = 1, 0.5 at 2, 0.375 at 4)."""
 
     full_magnitude: float = 0.05
     max_depth_gap: float = 0.02
     interior_weight: float = 0.0
+    cos_power: float = 1.0
 
     def __post_init__(self):
         if self.interior_weight < 0:
             raise ValueError(f"interior_weight must be >= 0, got {self.interior_weight}")
+        if self.cos_power <= 0:
+            raise ValueError(f"cos_power must be > 0, got {self.cos_power}")
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 Both score each hypothesis's nearest view template (``templates``) under its pose, so nothing is rendered:
 - RGB: at every contour point that projects into the image, ``|cos|`` of the angle between the contour's
-  2D normal and the scene's gradient direction (bilinear at the projected sub-pixel edge), times the
+  2D normal and the scene's gradient direction (bilinear at the projected sub-pixel edge; raised to
+  ``cos_power``, 1 by default), times the
   scene gradient magnitude saturated at ``full_magnitude`` (``min(m / full_magnitude, 1)``); the score is
   the mean over those points (with ``interior_weight`` > 0, the template's interior edge points count too,
   each that weight against a contour point's 1). Weighting by magnitude makes a contour on flat background
@@ -56,7 +57,7 @@ def _edge_agreement(rotated: Tensor, rotated_tips: Tensor, valid: Tensor, moved:
     if hidden is not None:
         inside &= ~hidden.at(uv)
     magnitude, direction = sample_edge_map(edges, uv)
-    abs_cos = (direction.double() * normals).sum(-1).abs()
+    abs_cos = (direction.double() * normals).sum(-1).abs() ** config.cos_power
     strength = (magnitude.double() / config.full_magnitude).clamp(max=1.0)
     return abs_cos * strength, inside
 

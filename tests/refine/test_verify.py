@@ -2,10 +2,11 @@
 noisy depth), textured background scores low, degenerate hypotheses score 0."""
 
 import numpy as np
+import pytest
 import torch
-from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, K, perturb
 
-from ssd6d.refine import verify_rgb, verify_rgbd
+from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, K, perturb
+from ssd6d.refine import VerifyConfig, verify_rgb, verify_rgbd
 
 
 def ranking_wins(make_scene, templates, verify, seed, n_scenes, per_scene, depth_noise=0.0):
@@ -52,6 +53,22 @@ def test_verify_rgb_is_low_on_texture_and_zero_off_image(make_scene, refine_temp
     assert score[2] == 0
     flat = verify_rgb(torch.full((3, HEIGHT, WIDTH), 0.3), K, R[:1], t[:1], [5], refine_templates)
     assert flat.item() == 0
+
+
+def test_verify_rgb_cos_power_counts_edges_across_the_outline_less(make_scene, refine_templates):
+    """|cos| to a power: an outline lying on background texture, whose edges cross it at random angles, loses
+    more of its score than the true outline, whose edges run along it."""
+    rng = np.random.default_rng(12)
+    scene = make_scene(rng, 5)
+    R = np.stack([scene.R] * 2)
+    t = np.stack([scene.t, scene.t + [0.08, 0.0, 0.0]])  # true; on background
+    plain = verify_rgb(scene.image, K, R, t, [5] * 2, refine_templates)
+    sharp = verify_rgb(scene.image, K, R, t, [5] * 2, refine_templates, VerifyConfig(cos_power=16.0))
+    assert (sharp < plain).all()  # |cos| <= 1, and some edges are never exactly along the outline
+    assert sharp[0] > 0.5  # the true outline's edges run along it
+    assert sharp[1] / sharp[0] < 0.7 * (plain[1] / plain[0])
+    with pytest.raises(ValueError, match="cos_power"):
+        VerifyConfig(cos_power=0.0)
 
 
 def test_verify_rgbd_zero_without_depth_and_for_a_floating_hypothesis(make_scene, refine_templates):
