@@ -4,10 +4,10 @@ Both score each hypothesis's nearest view template (``templates``) under its pos
 - RGB: at every contour point that projects into the image, ``|cos|`` of the angle between the contour's
   2D normal and the scene's gradient direction (bilinear at the projected sub-pixel edge; raised to
   ``cos_power``, 1 by default), times the scene gradient magnitude saturated at ``full_magnitude``
-  (``min(m / full_magnitude, 1)``); the score is the mean over those points (with ``interior_weight`` > 0, the template's interior edge points count too,
-  each that weight against a contour point's 1). Weighting by magnitude makes a contour on flat background
-  score ~0, and on textured background, whose edges are strong but randomly oriented, the mean ``|cos|`` is
-  ~2/pi = 0.64 instead of ~1 on the true outline.
+  (``min(m / full_magnitude, 1)``); the score is the mean over those points (with ``interior_weight`` > 0,
+  the template's interior edge points count too, each that weight against a contour point's 1). Weighting by
+  magnitude makes a contour on flat background score ~0, and on textured background, whose edges are strong
+  but randomly oriented, the mean ``|cos|`` is ~2/pi = 0.64 instead of ~1 on the true outline.
 - RGB-D: over the visible surface points that project into the image, the mean ``|n_model . n_scene|`` of
   the rotated template normal and the scene depth map's normal, counting 0 where the scene depth is
   missing or differs from the point's depth by more than ``max_depth_gap`` (a hypothesis floating in front
