@@ -26,8 +26,6 @@ from ssd6d.refine import RefineConfig
 # with the box fit reading box sides at the image's edge as cut there (same day): rgb 0.607 / 0.320 / 0.189;
 # with the refinement's prior along the viewing ray and the depth searches off (same day): 0.610 / 0.317 / 0.206;
 # and its rotation sigma 1 rad instead of 0.3: 0.603 / 0.359 / 0.240
-# and the verification's |cos| to the 16th (2026-12-25): 0.608 / 0.359 / 0.234 (the run before it, the same day:
-# 0.603 / 0.354 / 0.236)
 FLOORS = {"none": {"F1": 0.55, "AR_MSPD": 0.15, "AR_MSSD": 0.012},
           "rgb": {"F1": 0.58, "AR_MSPD": 0.33, "AR_MSSD": 0.220}}
 
@@ -43,7 +41,6 @@ def test_shipped_checkpoint_is_self_contained_and_small():
     assert tuple(refine["rgb"]["prior_sigma"]) == (1.0, 1.0, 1.0, 0.05, 0.05, 0.3) and refine["rescore"]
     assert refine["depth_search"] == 0.0 and refine["polish"]["depth_search"] == 0.0
     assert refine["polish"]["n_rounds"] == 4
-    assert refine["scores"]["cos_power"] == 16.0
     assert [entry["name"] for entry in payload["objects"]] == ["ape", "can", "cat", "driller", "duck", "eggbox",
                                                                 "glue", "holepuncher"]
 

@@ -81,9 +81,6 @@ infer:                 # the test stage's decoding (conf/infer/), stored in the 
 refine:                # the test stage's refinement (conf/refine/), stored in the checkpoint
   rescore: true        # detections scored by network score x their pose's verification: on the same synthetic
                        # scenes AR_MSSD 0.331 -> 0.343, AR_MSPD 0.577 -> 0.588, detection F1 0.886 -> 0.884
-  scores:
-    cos_power: 16.0    # the outline's |cos| to the 16th: edges across it count little. Six held-out sets (96 and
-                       # 48 px warps, 1090 targets): chosen approx. AR_MSSD 0.304 -> 0.318, AR_MSPD 0.578 -> 0.597
                        # The rest are conf/refine's defaults, chosen on these held-out sets (docs/lmo_cpu.md, 2026-12-24,
                        # third stop): the refinement's prior leaves the rotation free (1 rad), holds the image position
                        # (0.05 m at the depth) and leaves the depth all but free (0.3 m), with no depth search by

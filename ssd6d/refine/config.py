@@ -75,7 +75,7 @@ class VerifyConfig:
     edge points (``TemplateConfig.interior_points``) counts this much against a contour point's 1 (0: the
     outline alone). cos_power: the RGB score's ``|cos|`` is raised to this power, so an edge only roughly
     along the outline counts less (textured clutter's randomly oriented edges score a mean ``|cos|^p`` of
-    2/pi = 0.64 at p = 1, 0.5 at 2, 0.375 at 4, 0.196 at 16; ``lmo.pt`` stores 16, docs/lmo_cpu.md)."""
+    2/pi = 0.64 at p = 1, 0.5 at 2, 0.375 at 4, 0.196 at 16; measured on LM-O in docs/lmo_cpu.md, not shipped)."""
 
     full_magnitude: float = 0.05
     max_depth_gap: float = 0.02
