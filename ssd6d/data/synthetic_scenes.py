@@ -34,6 +34,7 @@ from ssd6d.data.backgrounds import BackgroundPool
 from ssd6d.data.bop import GtInstance, ObjectModel
 from ssd6d.data.camera import scale_intrinsics
 from ssd6d.data.cutouts import SPLITS as CUTOUT_SPLITS
+from ssd6d.data.cutouts import load_cutouts
 from ssd6d.data.textures import procedural_textures
 from ssd6d.geometry.boxes import boxes_of_masks
 from ssd6d.geometry.camera import backproject_points, project_points, transform_points
@@ -371,8 +372,6 @@ class SceneGenerator:
         if not cfg.max_cutouts:
             return background
         if self._cutouts is None:
-            from ssd6d.data.cutouts import load_cutouts
-
             self._cutouts = load_cutouts(cfg.cutout_dir, size=max(cfg.cutout_size), split=cfg.cutout_split)
         out = torch.from_numpy(background).permute(2, 0, 1).float()
         H, W = background.shape[:2]

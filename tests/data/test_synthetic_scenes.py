@@ -158,7 +158,6 @@ def test_rerun_with_other_arguments_is_refused(generator, tmp_path):
         write_synthetic_dataset(tmp_path, generator, num_images=1, seed=5, progress=False)
 
 
-
 def test_a_dataset_written_before_a_setting_existed_resumes_at_its_default(tmp_path):
     """A manifest without a scene setting added since (here the cut-outs') was made with its default: a resume
     at the default goes on, one at another value is refused."""
@@ -172,6 +171,7 @@ def test_a_dataset_written_before_a_setting_existed_resumes_at_its_default(tmp_p
     other = SceneConfig(**{**CONFIG.__dict__, "cutout_dir": str(tmp_path), "max_cutouts": 1})
     with pytest.raises(ValueError, match=re.escape("scene_config.max_cutouts: 0 there, 1 now")):
         write_synthetic_dataset(tmp_path, SceneGenerator(toy_models(), other), num_images=1, progress=False)
+
 
 def photo_folder(folder: Path) -> Path:
     folder.mkdir()
