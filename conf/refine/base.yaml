@@ -24,6 +24,7 @@ templates:               # per-view contour and surface samples of each mesh, re
   interior_margin: 3
   interior_sigma: 1.0    # the interior edges' Gaussian scale on the template render, template pixels
   interior_albedo: false # edges of the object's colours only (ambient light), not of its shading
+  fill_holes: 0.0        # the contour leaves out the rims of holes in the silhouette under this share of its area
 rgb:                     # contour-to-edge alignment
   n_rounds: 8
   n_iters: 4

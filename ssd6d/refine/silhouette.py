@@ -9,8 +9,10 @@ Conventions: metres; ``x_cam = R @ x_model + t``; OpenCV camera with pixel centr
 from __future__ import annotations
 
 import kornia
+import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 from torch import Tensor
 
 from ssd6d.geometry.camera import backproject_points
@@ -23,6 +25,27 @@ def contour_mask(masks: Tensor) -> Tensor:
     inside = F.pad(masks[:, None].float(), (1, 1, 1, 1), value=1.0)[:, 0] > 0.5
     eroded = inside[:, :-2, 1:-1] & inside[:, 2:, 1:-1] & inside[:, 1:-1, :-2] & inside[:, 1:-1, 2:]
     return masks & ~eroded
+
+
+def with_small_holes_filled(masks: Tensor, max_share: float) -> Tensor:
+    """Silhouettes (N, H, W) bool with each hole (background enclosed by the silhouette) whose area is under
+    ``max_share`` of its silhouette's (holes included) filled in; 0 fills none, 1 every one."""
+    if max_share <= 0 or len(masks) == 0:
+        return masks
+    per_view = np.zeros((3, 3, 3), dtype=bool)
+    per_view[1] = ndimage.generate_binary_structure(2, 1)  # 4-connected within a view, never across views
+    padded = np.pad(masks.numpy(), ((1, 1), (0, 0), (0, 0)))  # else the first and last views are all border
+    filled = torch.from_numpy(ndimage.binary_fill_holes(padded, structure=per_view)[1:-1])
+    holes, count = ndimage.label((filled & ~masks).numpy(), structure=per_view)
+    if count == 0:
+        return masks
+    holes = torch.from_numpy(holes).flatten(1)  # (N, H * W): each pixel's hole label, 0 off the holes
+    area = torch.bincount(holes.flatten(), minlength=count + 1)
+    pixel_view = torch.arange(len(masks)).repeat_interleave(holes.shape[1])
+    hole_view = torch.zeros(count + 1, dtype=torch.long).scatter_(0, holes.flatten(), pixel_view)
+    small = area < max_share * filled.flatten(1).sum(1)[hole_view]
+    small[0] = False
+    return masks | small[holes].reshape(masks.shape)
 
 
 # The smoothed silhouette (5x5 Gaussian, sigma 1) and Kornia's normalised Sobel gradient of it are linear in

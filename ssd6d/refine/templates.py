@@ -45,11 +45,12 @@ from ssd6d.geometry.rotation import lookat_rotation
 from ssd6d.geometry.views import view_sphere
 from ssd6d.io import CACHE_DIR, cache_file, write_atomic
 from ssd6d.refine.edges import image_edges, sample_edge_map
-from ssd6d.refine.hypotheses import render_hypotheses
-from ssd6d.refine.silhouette import contour_samples, lift_to_model, sample_pixels
+from ssd6d.refine.hypotheses import HypothesisRenders, render_hypotheses
+from ssd6d.refine.silhouette import contour_samples, lift_to_model, sample_pixels, with_small_holes_filled
 from ssd6d.render.lights import LightSpec
 
 _CACHE_FORMAT = 2  # bump when the stored content or its computation changes
+_ADDED_SINCE_FORMAT = {"fill_holes": 0.0}  # keyed only when not at these defaults: older caches stay valid
 _CHUNK = 64  # views per batch of contour and normal computations while building
 
 
@@ -64,7 +65,9 @@ class TemplateConfig:
     without the shading edges that depend on the light), where the edge magnitude (``edges.image_edges`` at
     ``interior_sigma`` template pixels: the object spans more pixels here than in most scenes, so detail finer
     than a scene shows is smoothed away) is a maximum across the edge and at least ``interior_min_magnitude``,
-    at least ``interior_margin`` pixels inside the outline."""
+    at least ``interior_margin`` pixels inside the outline. fill_holes: the contour leaves out the rims of
+    holes in the silhouette (background seen through the mesh) smaller than this share of its area (0: keeps
+    every rim): a reconstructed mesh can be open where the object's slot or recess is closed and dark."""
 
     view_level: int = 3
     size: int = 192
@@ -78,6 +81,7 @@ class TemplateConfig:
     interior_margin: int = 3
     interior_sigma: float = 1.0
     interior_albedo: bool = False
+    fill_holes: float = 0.0
 
     def __post_init__(self):
         if self.view_level < 0 or self.size < 16 or not 0 < self.fill <= 1:
@@ -88,6 +92,8 @@ class TemplateConfig:
         if self.interior_points < 0 or self.interior_margin < 1 or not positive:
             raise ValueError(f"need interior_points >= 0, interior_margin >= 1, interior_min_magnitude > 0 "
                              f"and interior_sigma > 0, got {self}")
+        if not 0 <= self.fill_holes <= 1:
+            raise ValueError(f"need 0 <= fill_holes <= 1, got {self.fill_holes}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,7 +226,8 @@ def render_templates(renderer, obj_id: int, mesh: trimesh.Trimesh, config: Templ
         R = lookat_rotation(directions[start : start + _CHUNK])
         t = torch.tensor([0.0, 0.0, distance], dtype=torch.float64).expand(len(R), 3)
         renders = render_hypotheses(renderer, [obj_id] * len(R), R, t, K)
-        X, tips, valid = contour_samples(renders, K, R, t, config.contour_points, generator)
+        outlines = HypothesisRenders(with_small_holes_filled(renders.masks, config.fill_holes), renders.depth)
+        X, tips, valid = contour_samples(outlines, K, R, t, config.contour_points, generator)
         points, normals, surface_valid = surface_samples(renders.depth, K, config, generator)
         inner, inner_tips, inner_valid = interior_edge_samples(renderer, obj_id, renders, K, R, t, config,
                                                                generator)
@@ -292,7 +299,9 @@ def interior_edge_samples(
 
 def template_key(mesh: trimesh.Trimesh, config: TemplateConfig) -> str:
     """Hex SHA-256 (first 32 digits) of the mesh's vertices and faces, the settings and the cache format."""
-    digest = hashlib.sha256(f"ssd6d-templates-v{_CACHE_FORMAT};{sorted(asdict(config).items())!r};".encode())
+    settings = {k: v for k, v in asdict(config).items()
+                if k not in _ADDED_SINCE_FORMAT or v != _ADDED_SINCE_FORMAT[k]}
+    digest = hashlib.sha256(f"ssd6d-templates-v{_CACHE_FORMAT};{sorted(settings.items())!r};".encode())
     for array in (np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)):
         digest.update(str(array.shape).encode())
         digest.update(np.ascontiguousarray(array).tobytes())

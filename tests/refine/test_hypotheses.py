@@ -10,7 +10,13 @@ from scipy.spatial.transform import Rotation
 from ssd6d.geometry.rotation import nearest_rotation
 from ssd6d.refine.hypotheses import check_hypotheses, render_hypotheses
 from ssd6d.refine.pose_update import apply_pose_update
-from ssd6d.refine.silhouette import contour_geometry, contour_mask, lift_to_model, sample_pixels
+from ssd6d.refine.silhouette import (
+    contour_geometry,
+    contour_mask,
+    lift_to_model,
+    sample_pixels,
+    with_small_holes_filled,
+)
 from ssd6d.render.renderer import Renderer
 
 H, W = 90, 120
@@ -49,6 +55,23 @@ def test_silhouette_cut_by_the_image_border_has_no_contour_on_the_border():
     assert (index[0] % W).unique().tolist() == [W // 2 - 1]
     middle = (index[0] == (H // 2) * W + W // 2 - 1).nonzero()[0, 0]
     torch.testing.assert_close(normals[0, middle], torch.tensor([1.0, 0.0], dtype=torch.float64), atol=1e-5, rtol=0)
+
+
+def test_holes_under_the_share_are_filled_in_each_silhouette_on_its_own():
+    """A disc with a small hole (4 px) and a large one (100 px of ~1300), in the first of three masks (the
+    first and last of a stack are the ones a 3D fill would take for border), a small one in the last, and a
+    notch open to the outside in the middle mask: only the small holes are filled at 5 %, all at 1, none at 0."""
+    masks = disc_mask().repeat(3, 1, 1)
+    masks[0, 30:32, 50:52] = False
+    masks[0, 38:48, 53:63] = False
+    masks[2, 38:40, 52:54] = False
+    masks[1, 40:42, 60:80] = False  # reaches past the disc's edge (radius 20 about u = 55): not a hole
+    filled = with_small_holes_filled(masks, 0.05)
+    assert filled[0, 30:32, 50:52].all() and not filled[0, 38:48, 53:63].any() and filled[2, 38:40, 52:54].all()
+    assert torch.equal(filled[1], masks[1])
+    assert torch.equal(with_small_holes_filled(masks, 1.0)[0], disc_mask()[0])
+    assert torch.equal(with_small_holes_filled(masks, 0.0), masks)
+    assert torch.equal(contour_mask(filled)[2], contour_mask(disc_mask())[0])  # the small hole's rim is gone
 
 
 def test_sample_pixels_draws_distinct_mask_pixels_and_pads():

@@ -70,6 +70,25 @@ def test_template_points_fall_on_the_rendered_outline_and_surface():
     assert ((rendered - p[:, 2]).abs() < 0.002).double().mean() > 0.9  # visible from the camera, on the surface
 
 
+def test_fill_holes_leaves_the_rims_of_small_holes_out_of_the_contour(tmp_path):
+    """A ring seen along its axis (from the +z template direction) shows the background through its hole: the
+    contour has points on the inner rim, unless ``fill_holes`` exceeds the hole's share of the silhouette (its
+    area over the disc's, 0.25 here)."""
+    ring = trimesh.creation.annulus(r_min=0.02, r_max=0.04, height=0.02)
+    on_axis = torch.tensor([0.0, 0.0, 1.0])
+
+    def inner_rim_share(fill_holes):
+        templates = Templates.build({3: ring}, replace(SMALL, fill_holes=fill_holes), tmp_path).objects[3]
+        view = int((templates.directions @ on_axis).argmax())
+        radius = templates.contour[view][templates.contour_valid[view]][:, :2].norm(dim=-1)
+        return float((radius < 0.03).double().mean())
+
+    assert inner_rim_share(0.0) > 0.2  # the rims' lengths are 1 : 2
+    assert inner_rim_share(0.2) > 0.2  # the hole is larger than that share
+    assert inner_rim_share(0.3) == 0.0
+    assert len(list(tmp_path.glob("templates_*.pt"))) == 3  # the setting is part of the cache key
+
+
 def test_the_nearest_template_ignores_in_plane_rotation_and_follows_the_viewing_ray():
     templates = Templates.build({3: box()}, SMALL, cache_dir=None).objects[3]
     R = torch.from_numpy(Rotation.random(20, random_state=1).as_matrix())
