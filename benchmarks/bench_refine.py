@@ -105,7 +105,7 @@ def main() -> None:
                    + (f" + the depth search (±{config.depth_search:.0%})" if mode == "rgb" else "")))
         if mode == "rgb":  # the same without the depth search, for its cost
             plain = RefineConfig(mode=mode, depth_search=0.0)
-            t_plain, m_plain, _ = measure(lambda: refine_and_select(
+            t_plain, m_plain, _ = measure(lambda plain=plain: refine_and_select(
                 image, K, pool_R, pool_t, detection_ids, templates, plain), args.repeats, cpu)
             print(line("refine_and_select rgb, depth_search=0", t_plain, m_plain))
 

@@ -27,7 +27,7 @@ def main() -> int:
         renderer = pyrender.OffscreenRenderer(16, 16)
         _, depth = renderer.render(scene)
         renderer.delete()
-    except Exception as err:  # any failure here means no usable context
+    except Exception as err:  # noqa: BLE001 - any failure here means no usable context
         print(f"EGL check failed: {type(err).__name__}: {err}\n{FIX}", file=sys.stderr)
         return 1
     if not (depth > 0).any():

@@ -47,11 +47,11 @@ def positive_box_hits(outputs: dict[str, torch.Tensor], batch: TrainingBatch) ->
     """Correct argmax predictions (counts) of class, view and in-plane on the positive default boxes."""
     t = batch.targets
     positive = t.positive
-    return dict(
-        class_accuracy=(outputs["cls_logits"].argmax(-1) == t.labels)[positive].sum(),
-        view_accuracy=(outputs["view_logits"].argmax(-1) == t.views)[positive].sum(),
-        inplane_accuracy=(outputs["inplane_logits"].argmax(-1) == t.inplanes)[positive].sum(),
-    )
+    return {
+        "class_accuracy": (outputs["cls_logits"].argmax(-1) == t.labels)[positive].sum(),
+        "view_accuracy": (outputs["view_logits"].argmax(-1) == t.views)[positive].sum(),
+        "inplane_accuracy": (outputs["inplane_logits"].argmax(-1) == t.inplanes)[positive].sum(),
+    }
 
 
 def detection_matches(detections: BoxDetections, ground_truth: list[dict], first_image: int) -> torch.Tensor:

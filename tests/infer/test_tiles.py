@@ -7,8 +7,8 @@ import torch
 
 from ssd6d.geometry.camera import project_points
 from ssd6d.infer import DecoderConfig, Detections, HypothesisDetector, OutputDecoder
-from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.infer.decode import BoxDetections
+from ssd6d.infer.oracle import oracle_outputs
 from ssd6d.infer.tiles import merge_tiles, premerge, tile_intrinsics, tile_windows
 
 from .test_detector import INPLANES, VIEWS, K, detector, objects  # noqa: F401  (fixtures)

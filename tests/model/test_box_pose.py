@@ -14,8 +14,15 @@ from ssd6d.geometry.views import inplane_angles, view_sphere
 from ssd6d.infer import DecoderConfig, HypothesisDetector
 from ssd6d.loss import SSD6DLoss
 from ssd6d.model.backbone import build_backbone
-from ssd6d.model.box_pose import (BoxPose, apply_box_deltas, box_deltas, box_mask, boxes_in_crops, jitter_boxes,
-                                  square_boxes)
+from ssd6d.model.box_pose import (
+    BoxPose,
+    apply_box_deltas,
+    box_deltas,
+    box_mask,
+    boxes_in_crops,
+    jitter_boxes,
+    square_boxes,
+)
 from ssd6d.model.ssd6d import SSD6D, build_ssd6d
 
 S = 96
@@ -29,10 +36,10 @@ def small_model(source: str, per_class: bool = False, refine_box: bool = False) 
 
 def two_instances() -> list[dict]:
     """Ground truth of two images, one instance each (classes 1 and 2)."""
-    return [dict(boxes=torch.tensor([[10.0, 10.0, 60.0, 60.0]]), labels=torch.tensor([1]), views=torch.tensor([3]),
-                 inplanes=torch.tensor([2])),
-            dict(boxes=torch.tensor([[20.0, 30.0, 80.0, 90.0]]), labels=torch.tensor([2]), views=torch.tensor([7]),
-                 inplanes=torch.tensor([0]))]
+    return [{"boxes": torch.tensor([[10.0, 10.0, 60.0, 60.0]]), "labels": torch.tensor([1]), "views": torch.tensor([3]),
+                 "inplanes": torch.tensor([2])},
+            {"boxes": torch.tensor([[20.0, 30.0, 80.0, 90.0]]), "labels": torch.tensor([2]), "views": torch.tensor([7]),
+                 "inplanes": torch.tensor([0])}]
 
 
 def test_square_boxes_keep_the_centre_and_take_the_longer_side():
@@ -296,7 +303,7 @@ def test_a_square_frame_head_learns_and_answers_its_box_from_the_crop_square():
     model = SSD6D(build_backbone("mobilenetv3_small_100", default_image_size=S), 2, 25, 5, box_pose="crop",
                   box_pose_crop=64, box_refine=True, box_refine_frame="square").eval()
     gt = two_instances()
-    boxes, classes, box_targets = instance_pose_targets(gt, "cpu", 0.1, model.box_pose.reference_boxes)
+    boxes, _, box_targets = instance_pose_targets(gt, "cpu", 0.1, model.box_pose.reference_boxes)
     truth = torch.cat([g["boxes"] for g in gt])
     squares = square_boxes(torch.cat(boxes), 1.0)
     assert torch.allclose(model.box_pose.reference_boxes(torch.cat(boxes)), squares)

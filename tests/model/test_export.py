@@ -10,10 +10,9 @@ from model.tiny_checkpoint import MODEL_CONFIG, tiny_meta
 from ssd6d.assets import LMO_DEMO_ROOT
 from ssd6d.data.bop import load_models
 from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
-from ssd6d.model.export import export_checkpoint
+from ssd6d.model.export import export_checkpoint, main
 from ssd6d.model.objects import checkpoint_models
 from ssd6d.model.ssd6d import build_ssd6d
-from ssd6d.model.export import main
 
 OBJ_IDS = [1, 9]
 

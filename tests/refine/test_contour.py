@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-from refine.refine_scenes import HEIGHT, NEAR_TRUTH_PRIOR, OBJ_IDS, WIDTH, K, perturb
 
+from refine.refine_scenes import HEIGHT, NEAR_TRUTH_PRIOR, OBJ_IDS, WIDTH, K, perturb
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineStatus, refine_rgb
 from ssd6d.refine.config import RgbRefineConfig

@@ -4,8 +4,8 @@ depth (noiseless, noisy with an occluder, with holes), degenerate depth maps."""
 import numpy as np
 import pytest
 import torch
-from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, K, perturb
 
+from refine.refine_scenes import HEIGHT, OBJ_IDS, WIDTH, K, perturb
 from ssd6d.eval.pose import add
 from ssd6d.refine import RefineStatus, refine_rgbd
 from ssd6d.refine.icp import depth_surface

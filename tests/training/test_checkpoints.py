@@ -9,11 +9,11 @@ from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint, save_checkp
 from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.checkpoints import resume_checkpoint_path
 
-MODEL_CONFIG = dict(backbone="mobilenetv3_small_100", num_classes=2, num_views=5, num_inplanes=3, image_size=64,
-                    freeze_backbone=False, aspect_ratios=None, scales=None)
-META = dict(obj_ids=[3, 7], view_level=1, hemisphere=True, inplane_min_deg=-30.0, inplane_max_deg=30.0,
-            inplane_step_deg=30.0, image_size=64, K=[[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]], width=64,
-            height=48, dataset_root="/somewhere")
+MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3, "image_size": 64,
+                    "freeze_backbone": False, "aspect_ratios": None, "scales": None}
+META = {"obj_ids": [3, 7], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
+            "inplane_step_deg": 30.0, "image_size": 64, "K": [[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]], "width": 64,
+            "height": 48, "dataset_root": "/somewhere"}
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def test_round_trip_restores_outputs_meta_and_training_state(model, tmp_path):
     model(torch.rand(1, 3, 64, 64))["cls_logits"].sum().backward()
     optimizer.step()
     path = save_checkpoint(tmp_path / "sub" / "a.pt", model, MODEL_CONFIG, META, optimizer, step=17,
-                           extra=dict(best=0.5))
+                           extra={"best": 0.5})
     loaded, meta = load_checkpoint(path)
     images = torch.rand(2, 3, 64, 64)
     with torch.no_grad():
@@ -40,7 +40,7 @@ def test_round_trip_restores_outputs_meta_and_training_state(model, tmp_path):
     assert not loaded.training
     assert meta == dict(META, step=17)
     payload = read_checkpoint(path)
-    assert payload["step"] == 17 and payload["extra"] == dict(best=0.5)
+    assert payload["step"] == 17 and payload["extra"] == {"best": 0.5}
     assert payload["optimizer"]["state"][0]["step"] == 1
     assert [p.name for p in path.parent.iterdir()] == ["a.pt"]  # no temporary file left
 

@@ -14,10 +14,10 @@ S, C, V, R = 64, 2, 4, 3
 PRIORS = default_boxes([8, 4, 2], S, [0.15, 0.3, 0.6, 0.9], [[1.0, 2.0], [1.0, 2.0], [1.0]])
 # two images; boxes far apart, so no two of the same class overlap (NMS keeps one detection per object)
 SAMPLES = [
-    dict(image=torch.rand(3, S, S), boxes=torch.tensor([[4.0, 4, 20, 24], [36, 30, 60, 60]]),
-         labels=torch.tensor([1, 2]), views=torch.tensor([0, 3]), inplanes=torch.tensor([2, 1])),
-    dict(image=torch.rand(3, S, S), boxes=torch.tensor([[10.0, 8, 40, 30]]),
-         labels=torch.tensor([2]), views=torch.tensor([1]), inplanes=torch.tensor([0])),
+    {"image": torch.rand(3, S, S), "boxes": torch.tensor([[4.0, 4, 20, 24], [36, 30, 60, 60]]),
+         "labels": torch.tensor([1, 2]), "views": torch.tensor([0, 3]), "inplanes": torch.tensor([2, 1])},
+    {"image": torch.rand(3, S, S), "boxes": torch.tensor([[10.0, 8, 40, 30]]),
+         "labels": torch.tensor([2]), "views": torch.tensor([1]), "inplanes": torch.tensor([0])},
 ]
 
 
@@ -39,12 +39,12 @@ def batch():
 
 def oracle_outputs(targets, view_shift=0):
     """Confident outputs equal to the targets (views off by ``view_shift``)."""
-    return dict(
-        cls_logits=10.0 * F.one_hot(targets.labels, C + 1).float(),
-        view_logits=10.0 * F.one_hot((targets.views.clamp(min=0) + view_shift) % V, V).float(),
-        inplane_logits=10.0 * F.one_hot(targets.inplanes.clamp(min=0), R).float(),
-        box_offsets=targets.box_offsets.clone(),
-    )
+    return {
+        "cls_logits": 10.0 * F.one_hot(targets.labels, C + 1).float(),
+        "view_logits": 10.0 * F.one_hot((targets.views.clamp(min=0) + view_shift) % V, V).float(),
+        "inplane_logits": 10.0 * F.one_hot(targets.inplanes.clamp(min=0), R).float(),
+        "box_offsets": targets.box_offsets.clone(),
+    }
 
 
 def run(outputs, batch, num_pictures=4):

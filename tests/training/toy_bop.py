@@ -64,10 +64,10 @@ class RandomDetectionDataset(Dataset):
         m = int(torch.randint(1, 3, (1,), generator=g))
         corner = torch.rand(m, 2, generator=g) * self.size * 0.5
         size = self.size * (0.2 + 0.3 * torch.rand(m, 2, generator=g))
-        return dict(
-            image=torch.rand(3, self.size, self.size, generator=g),
-            boxes=torch.cat([corner, corner + size], dim=1),
-            labels=torch.randint(1, self.num_classes + 1, (m,), generator=g),
-            views=torch.randint(0, self.num_views, (m,), generator=g),
-            inplanes=torch.randint(0, self.num_inplanes, (m,), generator=g),
-        )
+        return {
+            "image": torch.rand(3, self.size, self.size, generator=g),
+            "boxes": torch.cat([corner, corner + size], dim=1),
+            "labels": torch.randint(1, self.num_classes + 1, (m,), generator=g),
+            "views": torch.randint(0, self.num_views, (m,), generator=g),
+            "inplanes": torch.randint(0, self.num_inplanes, (m,), generator=g),
+        }
