@@ -40,12 +40,9 @@ def with_small_holes_filled(masks: Tensor, max_share: float) -> Tensor:
     if count == 0:
         return masks
     holes = torch.from_numpy(holes).flatten(1)  # (N, H * W): each pixel's hole label, 0 off the holes
-    area = torch.bincount(holes.flatten(), minlength=count + 1)
-    pixel_view = torch.arange(len(masks)).repeat_interleave(holes.shape[1])
-    hole_view = torch.zeros(count + 1, dtype=torch.long).scatter_(0, holes.flatten(), pixel_view)
-    small = area < max_share * filled.flatten(1).sum(1)[hole_view]
-    small[0] = False
-    return masks | small[holes].reshape(masks.shape)
+    area = torch.bincount(holes.flatten(), minlength=count + 1)  # a hole lies in one view: compare per pixel
+    small = (holes > 0) & (area[holes] < max_share * filled.flatten(1).sum(1, keepdim=True))
+    return masks | small.reshape(masks.shape)
 
 
 # The smoothed silhouette (5x5 Gaussian, sigma 1) and Kornia's normalised Sobel gradient of it are linear in
