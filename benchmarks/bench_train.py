@@ -30,7 +30,7 @@ def random_samples(batch: int, size: int) -> list[dict]:
     g = torch.Generator().manual_seed(0)
     boxes = torch.tensor([[0.1, 0.1, 0.45, 0.5], [0.5, 0.4, 0.9, 0.95]]) * size
     return [{"image": torch.rand(3, size, size, generator=g), "boxes": boxes, "labels": torch.tensor([1, 5]),
-                 "views": torch.tensor([10, 200]), "inplanes": torch.tensor([3, 9])} for _ in range(batch)]
+             "views": torch.tensor([10, 200]), "inplanes": torch.tensor([3, 9])} for _ in range(batch)]
 
 
 def max_rss_mib() -> float:
@@ -69,8 +69,9 @@ def measure(backbone: str, batch: int, steps: int, device: str, threads: int | N
         times.append(time.perf_counter() - started)
     step_s = statistics.median(times[1:])
     return {"backbone": backbone, "size": size, "batch": batch, "boxes": model.num_default_boxes(size),
-                "threads": torch.get_num_threads(), "step_s": step_s, "steps_per_s": 1 / step_s, "images_per_s": batch / step_s,
-                "collate_s": collate_s, "rss_built_mib": rss_built, "rss_peak_mib": max_rss_mib()}
+            "threads": torch.get_num_threads(), "step_s": step_s, "steps_per_s": 1 / step_s,
+            "images_per_s": batch / step_s, "collate_s": collate_s, "rss_built_mib": rss_built,
+            "rss_peak_mib": max_rss_mib()}
 
 
 def main() -> None:

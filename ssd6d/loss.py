@@ -129,8 +129,8 @@ class SSD6DLoss(nn.Module):
                 parts["loss_box_inplane"] = F.cross_entropy(
                     inplane_given_views(predictions["box_inplane_logits"], views), inplanes)
                 for key, part in fit_keys.items():
-                    parts[part] = F.smooth_l1_loss(predictions[key], box_targets[2],
-                                                            reduction="sum") / len(views)
+                    parts[part] = (F.smooth_l1_loss(predictions[key], box_targets[2], reduction="sum")
+                                   / len(views))
             else:  # no instance in the batch: zero, still in the graph
                 parts["loss_box_view"] = parts["loss_box_inplane"] = total * 0
                 for part in fit_keys.values():

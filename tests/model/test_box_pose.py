@@ -36,10 +36,10 @@ def small_model(source: str, per_class: bool = False, refine_box: bool = False) 
 
 def two_instances() -> list[dict]:
     """Ground truth of two images, one instance each (classes 1 and 2)."""
-    return [{"boxes": torch.tensor([[10.0, 10.0, 60.0, 60.0]]), "labels": torch.tensor([1]), "views": torch.tensor([3]),
-                 "inplanes": torch.tensor([2])},
-            {"boxes": torch.tensor([[20.0, 30.0, 80.0, 90.0]]), "labels": torch.tensor([2]), "views": torch.tensor([7]),
-                 "inplanes": torch.tensor([0])}]
+    return [{"boxes": torch.tensor([[10.0, 10.0, 60.0, 60.0]]), "labels": torch.tensor([1]),
+             "views": torch.tensor([3]), "inplanes": torch.tensor([2])},
+            {"boxes": torch.tensor([[20.0, 30.0, 80.0, 90.0]]), "labels": torch.tensor([2]),
+             "views": torch.tensor([7]), "inplanes": torch.tensor([0])}]
 
 
 def test_square_boxes_keep_the_centre_and_take_the_longer_side():

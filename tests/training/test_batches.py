@@ -58,10 +58,10 @@ def test_instance_pose_targets_keep_image_order_and_move_boxes_only_when_asked()
 
     none = torch.zeros(0, dtype=torch.long)
     gt = [{"boxes": torch.tensor([[0.0, 0.0, 10.0, 20.0], [5.0, 5.0, 45.0, 25.0]]), "labels": torch.tensor([2, 1]),
-               "views": torch.tensor([4, 2]), "inplanes": torch.tensor([1, 0])},
+           "views": torch.tensor([4, 2]), "inplanes": torch.tensor([1, 0])},
           {"boxes": torch.zeros(0, 4), "labels": none, "views": none, "inplanes": none},
           {"boxes": torch.tensor([[1.0, 2.0, 3.0, 4.0]]), "labels": torch.tensor([3]), "views": torch.tensor([7]),
-               "inplanes": torch.tensor([3])}]
+           "inplanes": torch.tensor([3])}]
     boxes, classes, (views, inplanes, deltas) = instance_pose_targets(gt, "cpu")
     assert [len(b) for b in boxes] == [2, 0, 1] and torch.equal(boxes[0], gt[0]["boxes"])
     assert torch.equal(deltas, torch.zeros(3, 4))  # unmoved boxes need no correction

@@ -9,11 +9,11 @@ from ssd6d.model.checkpoint import load_checkpoint, read_checkpoint, save_checkp
 from ssd6d.model.ssd6d import build_ssd6d
 from ssd6d.training.checkpoints import resume_checkpoint_path
 
-MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3, "image_size": 64,
-                    "freeze_backbone": False, "aspect_ratios": None, "scales": None}
+MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 5, "num_inplanes": 3,
+                "image_size": 64, "freeze_backbone": False, "aspect_ratios": None, "scales": None}
 META = {"obj_ids": [3, 7], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
-            "inplane_step_deg": 30.0, "image_size": 64, "K": [[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]], "width": 64,
-            "height": 48, "dataset_root": "/somewhere"}
+        "inplane_step_deg": 30.0, "image_size": 64, "K": [[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]],
+        "width": 64, "height": 48, "dataset_root": "/somewhere"}
 
 
 @pytest.fixture(scope="module")

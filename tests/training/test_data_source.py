@@ -13,9 +13,9 @@ from ssd6d.io import write_camera_json
 from ssd6d.training.batches import CollateWithTargets, ComposedBatches, LoaderBatches
 from ssd6d.training.data_source import SyntheticTrainingData, check_dataset_objects
 
-TINY = {"image_size": 48, "num_images": 2, "val_images": 1, "width": 64, "height": 48, 
-            "views": {"level": 1, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0, "inplane_step_deg": 15.0},
-            "scene": {"max_objects": 2, "distance_range": [0.3, 0.5], "min_visib_pixels": 10}}
+TINY = {"image_size": 48, "num_images": 2, "val_images": 1, "width": 64, "height": 48,
+        "views": {"level": 1, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0, "inplane_step_deg": 15.0},
+        "scene": {"max_objects": 2, "distance_range": [0.3, 0.5], "min_visib_pixels": 10}}
 
 
 def test_missing_root_and_unknown_ids_are_named(tmp_path, toy_root):
@@ -59,8 +59,8 @@ def test_pregenerated_folder_holds_the_online_scenes_and_validation_is_held_out(
 
 
 def test_composed_batches_by_default_config_and_loader_batches_otherwise(toy_root):
-    composed = SyntheticTrainingData(toy_root, **TINY, compose={"bank_view_level": 0, "crop_size": 32, "num_lights": 1,
-                                                                     "cache_dir": None, "prefetch": False})
+    compose = {"bank_view_level": 0, "crop_size": 32, "num_lights": 1, "cache_dir": None, "prefetch": False}
+    composed = SyntheticTrainingData(toy_root, **TINY, compose=compose)
     composed.prepare()
     priors = torch.tensor([[0.0, 0.0, 24.0, 24.0], [12.0, 12.0, 48.0, 48.0]])
     batches = composed.train_batches(CollateWithTargets(priors), batch_size=3)

@@ -17,11 +17,11 @@ from ssd6d.training.loop import NonFiniteLossError, Trainer, TrainSettings
 from training.toy_bop import RandomDetectionDataset
 
 S = 64
-MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 4, "num_inplanes": 3, "image_size": S,
-                    "freeze_backbone": False, "aspect_ratios": None, "scales": None}
+MODEL_CONFIG = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 4, "num_inplanes": 3,
+                "image_size": S, "freeze_backbone": False, "aspect_ratios": None, "scales": None}
 META = {"obj_ids": [3, 7], "view_level": 0, "hemisphere": True, "inplane_min_deg": -30.0, "inplane_max_deg": 30.0,
-            "inplane_step_deg": 30.0, "image_size": S, "K": [[80.0, 0, 32], [0, 80.0, 24], [0, 0, 1]], "width": S, "height": 48,
-            "dataset_root": "/toy"}
+        "inplane_step_deg": 30.0, "image_size": S, "K": [[80.0, 0, 32], [0, 80.0, 24], [0, 0, 1]], "width": S,
+        "height": 48, "dataset_root": "/toy"}
 CPU = DistributedContext(rank=0, world_size=1, local_rank=0, device=torch.device("cpu"))
 
 
@@ -44,8 +44,8 @@ def make_trainer(run_dir: Path, dataset=None, augment=None, **settings) -> Train
     model = build_ssd6d(**MODEL_CONFIG)
     collate = CollateWithTargets(model.priors(S))
     dataset = dataset or RandomDetectionDataset(4, S, 2, 4, 3)
-    settings = TrainSettings(**dict({"steps": 6, "batch_size": 2, "num_workers": 0, "log_every": 1, "val_every": 3,
-                                         "checkpoint_every": 2, "progress": False}, **settings))
+    settings = TrainSettings(**{"steps": 6, "batch_size": 2, "num_workers": 0, "log_every": 1, "val_every": 3,
+                                "checkpoint_every": 2, "progress": False, **settings})
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=3, gamma=0.5)
     return Trainer(model, SSD6DLoss(), optimizer, scheduler, augment or nn.Identity(),

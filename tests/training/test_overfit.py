@@ -33,8 +33,8 @@ def test_small_model_overfits_four_lmo_scenes(lmo_dir, tmp_path, box_pose):
 
     torch.manual_seed(0)
     architecture = {"backbone": "mobilenetv3_small_100", "num_classes": labeler.num_classes,
-                        "num_views": labeler.num_views, "num_inplanes": labeler.num_inplanes, "image_size": S,
-                        "box_pose": box_pose}
+                    "num_views": labeler.num_views, "num_inplanes": labeler.num_inplanes, "image_size": S,
+                    "box_pose": box_pose}
     model = build_ssd6d(**architecture)
     collate = CollateWithTargets(model.priors(S))
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)

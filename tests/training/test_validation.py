@@ -15,9 +15,9 @@ PRIORS = default_boxes([8, 4, 2], S, [0.15, 0.3, 0.6, 0.9], [[1.0, 2.0], [1.0, 2
 # two images; boxes far apart, so no two of the same class overlap (NMS keeps one detection per object)
 SAMPLES = [
     {"image": torch.rand(3, S, S), "boxes": torch.tensor([[4.0, 4, 20, 24], [36, 30, 60, 60]]),
-         "labels": torch.tensor([1, 2]), "views": torch.tensor([0, 3]), "inplanes": torch.tensor([2, 1])},
+     "labels": torch.tensor([1, 2]), "views": torch.tensor([0, 3]), "inplanes": torch.tensor([2, 1])},
     {"image": torch.rand(3, S, S), "boxes": torch.tensor([[10.0, 8, 40, 30]]),
-         "labels": torch.tensor([2]), "views": torch.tensor([1]), "inplanes": torch.tensor([0])},
+     "labels": torch.tensor([2]), "views": torch.tensor([1]), "inplanes": torch.tensor([0])},
 ]
 
 
