@@ -42,6 +42,9 @@ class SSD6D(nn.Module):
     the view trunk's features or a finer branch of their own, ``box_refine_features``).
     """
 
+    # oneDNN's CPU convolutions run faster on channels-last maps: a demo training step 20 % (benchmarks/bench_frozen.py)
+    channels_last_on_cpu = True
+
     def __init__(
         self,
         backbone: FreezableBackbone,
@@ -119,7 +122,10 @@ class SSD6D(nn.Module):
 
     def backbone_maps(self, images: torch.Tensor, num_maps: int | None = None) -> list[torch.Tensor]:
         """The backbone's maps (all, or the ``num_maps`` finest) of [0, 1] RGB images (normalised here)."""
-        return self.backbone((images - self.mean) / self.std, num_maps)
+        x = (images - self.mean) / self.std
+        if self.channels_last_on_cpu and x.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.backbone(x, num_maps)
 
     def forward(self, images: torch.Tensor, boxes: list[torch.Tensor] | None = None,
                 box_labels: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
