@@ -3,8 +3,8 @@
 A frozen backbone (``freeze_backbone``, ``trainable_stages=0``: both shipped recipes) runs its BatchNorm layers
 in eval mode, where each is an affine map of its convolution's output. ``FoldedCopies.of(module)`` gives a copy
 of such a module whose convolutions carry that affine map in their weights and bias, and whose BatchNorm layers
-keep only their activation: on the 2 CPU cores the EfficientNet-Lite0 body runs 96 px crops 25 % faster
-(docs/benchmarks.md). The module itself, its state dict and its checkpoints stay as they are; the copy is
+keep only their activation: with channels-last maps, the demo network's detection forward on one CPU thread runs
+25-27 % faster than without either (benchmarks/bench_frozen.py, docs/benchmarks.md). The module itself, its state dict and its checkpoints stay as they are; the copy is
 rebuilt whenever a parameter or statistic of the module changes (a loaded state dict, a move to a device).
 
 A BatchNorm layer is folded into the last convolution registered before it, the order timm's blocks run them

@@ -42,7 +42,7 @@ class SSD6D(nn.Module):
     the view trunk's features or a finer branch of their own, ``box_refine_features``).
     """
 
-    # oneDNN's CPU convolutions run faster on channels-last maps: a demo training step 20 % (benchmarks/bench_frozen.py)
+    # oneDNN's CPU convolutions run faster on channels-last maps (benchmarks/bench_frozen.py, docs/benchmarks.md)
     channels_last_on_cpu = True
 
     def __init__(

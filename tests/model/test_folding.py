@@ -4,6 +4,7 @@ from torch import nn
 
 from ssd6d.model.backbone import build_backbone
 from ssd6d.model.folding import FoldedCopies, FoldingError, check_folded, fold_batchnorm, is_fixed
+from ssd6d.model.ssd6d import build_ssd6d
 
 
 def randomize_norms(module: nn.Module, seed: int = 0) -> nn.Module:
@@ -93,3 +94,18 @@ def test_norms_that_do_not_follow_their_convolution_are_refused():
         fold_batchnorm(norm_first)
     with pytest.raises(FoldingError):
         FoldedCopies((1, 3, 16, 16)).of(conv_first)
+
+
+def test_channels_last_maps_give_the_same_outputs():
+    torch.manual_seed(0)
+    model = build_ssd6d("mobilenetv3_small_100", 3, 25, 5, 96, freeze_backbone=True, box_pose="crop").eval()
+    images = torch.rand(2, 3, 96, 96, generator=torch.Generator().manual_seed(5))
+    boxes, labels = [torch.tensor([[10.0, 12.0, 50.0, 70.0]])] * 2, [torch.tensor([1])] * 2
+    with torch.no_grad():
+        fast = model(images, boxes, labels)
+        assert model.backbone_maps(images)[0].is_contiguous(memory_format=torch.channels_last)
+        model.channels_last_on_cpu, model.backbone.fold_fixed_norms = False, False
+        plain = model(images, boxes, labels)
+    assert model.backbone_maps(images)[0].is_contiguous()  # the plain path really is NCHW
+    for key in ("cls_logits", "box_offsets", "box_view_logits", "box_inplane_logits"):
+        assert torch.allclose(fast[key], plain[key], rtol=1e-4, atol=1e-4 * float(plain[key].abs().max()))
