@@ -70,7 +70,8 @@ def measure(network: str, repeats: int, crops: int) -> dict[str, tuple[float, fl
     model = build(network)
     size = NETWORKS[network]["image_size"]
     g = torch.Generator().manual_seed(1)
-    train_images, detect_image = torch.rand(8, 3, size, size, generator=g), torch.rand(1, 3, size, size, generator=g)
+    train_images = torch.rand(8, 3, size, size, generator=g)
+    detect_image = torch.rand(1, 3, size, size, generator=g)
     train_boxes, detect_boxes = instance_boxes(crops, 8, size), instance_boxes(16, 1, size, seed=1)
 
     def train_step():

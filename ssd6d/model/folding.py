@@ -3,9 +3,10 @@
 A frozen backbone (``freeze_backbone``, ``trainable_stages=0``: both shipped recipes) runs its BatchNorm layers
 in eval mode, where each is an affine map of its convolution's output. ``FoldedCopies.of(module)`` gives a copy
 of such a module whose convolutions carry that affine map in their weights and bias, and whose BatchNorm layers
-keep only their activation: with channels-last maps, the demo network's detection forward on one CPU thread runs
-25-27 % faster than without either (benchmarks/bench_frozen.py, docs/benchmarks.md). The module itself, its state dict and its checkpoints stay as they are; the copy is
-rebuilt whenever a parameter or statistic of the module changes (a loaded state dict, a move to a device).
+keep only their activation: with channels-last maps, the demo network's detection forward on one CPU thread
+runs 25-27 % faster than without either (benchmarks/bench_frozen.py, docs/benchmarks.md). The module itself, its
+state dict and its checkpoints stay as they are; the copy is rebuilt whenever a parameter or statistic of the
+module changes (a loaded state dict, a move to a device).
 
 A BatchNorm layer is folded into the last convolution registered before it, the order timm's blocks run them
 in (conv, norm; a squeeze-excitation's convolutions come before the convolution its norm follows). A copy whose
@@ -93,7 +94,7 @@ class FoldedCopies:
         if kept is None or kept[0] != signature:
             folded = fold_batchnorm(module)
             reference = next(module.parameters())
-            check_folded(module, folded, torch.rand(self.sample_shape, generator=torch.Generator().manual_seed(0))
-                         .to(reference.device, reference.dtype))
+            sample = torch.rand(self.sample_shape, generator=torch.Generator().manual_seed(0))
+            check_folded(module, folded, sample.to(reference.device, reference.dtype))
             kept = self._copies[id(module)] = (signature, folded)
         return kept[1]
