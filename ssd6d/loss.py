@@ -11,7 +11,8 @@ With a box pose head (``ssd6d.model.box_pose``) the predictions also hold ``box_
 ``box_inplane_logits`` (N, R; per view (N, V, R), read at the true view) of the N training instances, and
 ``forward`` gets their ``box_targets`` (views (N,), in-plane bins (N,)): ``total`` adds
 ``beta loss_box_view + gamma loss_box_inplane``, cross-entropies averaged over the instances. The SSD heads'
-view terms stay (the single-shot decision is still trained and measured).
+view terms stay (the single-shot decision is still trained and measured) unless the network has none
+(``ssd_pose=False``: predictions without ``view_logits``).
 With ``box_refine`` the predictions hold ``box_deltas`` (N, 4) and ``box_targets`` a third tensor, the deltas
 from each (jittered) training box to the instance's box: ``total`` adds ``alpha loss_box_fit`` (smooth L1 summed
 over the 4 corners, averaged over the instances), and with ``box_aux_deltas`` (the view trunk's own deltas,
@@ -89,30 +90,23 @@ class SSD6DLoss(nn.Module):
         negative = hard_negative_mask(cls_loss, positive, self.neg_pos_ratio, self.negatives_per_empty_image)
         num_pos = positive.sum()
         n = num_pos.clamp(min=1).to(cls_loss.dtype)
-        pos_predictions = {key: predictions[key][positive] for key in ("box_offsets", "view_logits", "inplane_logits")}
         parts = {
             "loss_cls_pos": cls_loss[positive].sum() / n,
             "loss_cls_neg": cls_loss[negative].sum() / n,
             "loss_fit": F.smooth_l1_loss(
-                pos_predictions["box_offsets"], targets.box_offsets[positive], reduction="sum"
-            )
-            / n,
-            "loss_view": F.cross_entropy(
-                pos_predictions["view_logits"], targets.views[positive], reduction="sum"
-            )
-            / n,
-            "loss_inplane": F.cross_entropy(
-                pos_predictions["inplane_logits"], targets.inplanes[positive], reduction="sum"
+                predictions["box_offsets"][positive], targets.box_offsets[positive], reduction="sum"
             )
             / n,
         }
-        total = (
-            parts["loss_cls_pos"]
-            + parts["loss_cls_neg"]
-            + self.alpha * parts["loss_fit"]
-            + self.beta * parts["loss_view"]
-            + self.gamma * parts["loss_inplane"]
-        )
+        total = parts["loss_cls_pos"] + parts["loss_cls_neg"] + self.alpha * parts["loss_fit"]
+        if "view_logits" in predictions:  # the SSD heads' own views (not with ssd_pose=False)
+            for name, key, labels, weight in (
+                ("loss_view", "view_logits", targets.views, self.beta),
+                ("loss_inplane", "inplane_logits", targets.inplanes, self.gamma),
+            ):
+                logits = predictions[key][positive]
+                parts[name] = F.cross_entropy(logits, labels[positive], reduction="sum") / n
+                total = total + weight * parts[name]
         if "box_view_logits" in predictions:
             if box_targets is None:
                 raise ValueError("the network has a box pose head: give box_targets (views, inplanes) of its boxes")

@@ -19,3 +19,6 @@ box_refine_frame: box    # box_refine: its deltas measured from the box (box) or
 box_refine_features: shared  # box_refine: its deltas from the view trunk's features (shared) or from a branch of its own
                          # (fine, box_pose=crop only: the two finest maps at 12 x 12 with the box drawn in; ssd6d.model.box_pose),
                          # or fine_aux: fine, and the view trunk trained on the deltas too (a training task only)
+ssd_pose: true           # the SSD heads predict views and in-plane angles too (the paper's); false (box_pose
+                         # only): classes and boxes, the pool's views from the box pose head alone, a cheaper
+                         # training step (docs/benchmarks.md)

@@ -37,6 +37,9 @@ class PhotometricAugment(nn.Module):
     - ``jpeg_quality``: (min, max) JPEG quality in [1, 100] (block and ringing artefacts of compressed
       photos; lower is stronger).
 
+    ``chosen_only`` runs each op on the images it is applied to only (the same distribution as Kornia's own
+    draws, at less cost); False draws as Kornia does (the held-out scenes' ``ssd6d.data.synthetic_scenes``).
+
     The defaults are moderate settings for sim-to-real (renders are too clean and too evenly lit).
     Order: colour ops and gamma, then blur (optics), then noise (sensor), then JPEG (the file). No
     geometric operation at all (see the module docstring).
@@ -63,6 +66,7 @@ class PhotometricAugment(nn.Module):
         noise_p: float = 0.5,
         jpeg_quality: tuple[float, float] = (30.0, 95.0),
         jpeg_p: float = 0.3,
+        chosen_only: bool = True,
     ):
         super().__init__()
         _check_range("brightness", brightness, 0, 1)
@@ -80,16 +84,24 @@ class PhotometricAugment(nn.Module):
             raise ValueError(f"blur_kernel must be an odd size >= 3, got {blur_kernel}")
         if motion_blur_kernel < 3 or motion_blur_kernel % 2 == 0:
             raise ValueError(f"motion_blur_kernel must be an odd size >= 3, got {motion_blur_kernel}")
-        self.ops = K.ImageSequential(
-            K.RandomBrightness((1 - brightness, 1 + brightness), p=brightness_p),
-            K.RandomContrast((1 - contrast, 1 + contrast), p=contrast_p),
-            K.RandomSaturation((1 - saturation, 1 + saturation), p=saturation_p),
-            K.RandomHue((-hue, hue), p=hue_p),
-            K.RandomGamma((1 - gamma, 1 + gamma), p=gamma_p),
-            K.RandomGaussianBlur(blur_kernel, blur_sigma, p=blur_p),
-            K.RandomMotionBlur(motion_blur_kernel, angle=180.0, direction=(-1.0, 1.0), p=motion_blur_p),
-            K.RandomGaussianNoise(std=noise_std, p=noise_p),
-        )
+        ops = [
+            (K.RandomBrightness, {"brightness": (1 - brightness, 1 + brightness)}, brightness_p),
+            (K.RandomContrast, {"contrast": (1 - contrast, 1 + contrast)}, contrast_p),
+            (K.RandomSaturation, {"saturation": (1 - saturation, 1 + saturation)}, saturation_p),
+            (K.RandomHue, {"hue": (-hue, hue)}, hue_p),
+            (K.RandomGamma, {"gamma": (1 - gamma, 1 + gamma)}, gamma_p),
+            (K.RandomGaussianBlur, {"kernel_size": blur_kernel, "sigma": blur_sigma}, blur_p),
+            (K.RandomMotionBlur,
+             {"kernel_size": motion_blur_kernel, "angle": 180.0, "direction": (-1.0, 1.0)}, motion_blur_p),
+            (K.RandomGaussianNoise, {"std": noise_std}, noise_p),
+        ]
+        # Kornia 0.9 runs each op on the whole batch, then keeps its result by the op's probability; run on
+        # the images it is applied to, a training batch's augmentation costs 30 % less (benchmarks/
+        # bench_train_step.py). chosen_only=False keeps Kornia's draws, which made the held-out scenes.
+        if chosen_only:
+            self.ops = nn.Sequential(*(OnRandomSubset(op(**kwargs, p=1.0), p) for op, kwargs, p in ops))
+        else:
+            self.ops = K.ImageSequential(*(op(**kwargs, p=p) for op, kwargs, p in ops))
         # a model of libjpeg (8x8 DCT quantisation, halved chroma); last, as a camera codes its noisy frame
         self.jpeg = OnRandomSubset(K.RandomJPEG(jpeg_quality=tuple(float(q) for q in jpeg_quality), p=1.0), jpeg_p)
 

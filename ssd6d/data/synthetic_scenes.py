@@ -401,7 +401,8 @@ class SceneGenerator:
             return rgb
         from ssd6d.data.augment import PhotometricAugment
 
-        self._photometric = self._photometric or PhotometricAugment()
+        # Kornia's own draws: the held-out sets stay the scenes they were made as
+        self._photometric = self._photometric or PhotometricAugment(chosen_only=False)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(rng.integers(2**31)))
             image = self._photometric(torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255.0)[0]

@@ -37,7 +37,8 @@ from ssd6d.infer.tiles import merge_tiles, premerge, tile_intrinsics, tile_windo
 from ssd6d.model.box_pose import BoxPose, apply_box_deltas, box_sizes, crop_offsets
 from ssd6d.model.ssd6d import SSD6D
 
-OUTPUT_KEYS = ("cls_logits", "view_logits", "inplane_logits", "box_offsets")
+OUTPUT_KEYS = ("cls_logits", "box_offsets")
+SSD_POSE_KEYS = ("view_logits", "inplane_logits")  # needed where the views come from the SSD heads
 
 
 def object_view_mask(model: ObjectModel, views: Tensor) -> Tensor:
@@ -142,9 +143,11 @@ class OutputDecoder:
         them before the translation is taken from them); None = the SSD heads' at each box's default box.
         keep: the decoded boxes -> the indices (ascending) of those to pose (e.g. ``tiles.premerge``; None: all).
         """
-        missing = [key for key in OUTPUT_KEYS if key not in outputs]
+        expected = OUTPUT_KEYS + (SSD_POSE_KEYS if pose_logits is None else ())
+        missing = [key for key in expected if key not in outputs]
         if missing:
-            raise ValueError(f"network outputs lack {missing} (expected keys {list(OUTPUT_KEYS)})")
+            raise ValueError(f"network outputs lack {missing} (expected keys {list(expected)}; the SSD "
+                             "heads' views are needed without a box pose head)")
         B = len(outputs["cls_logits"])
         K = check_intrinsics(K).float()
         if len(K) not in (1, B):

@@ -62,11 +62,11 @@ META_KEYS = ("obj_ids", *ViewConfig.META_KEYS, "image_size", "K", "width", "heig
 ARCHITECTURE_KEYS = ("backbone", "num_classes", "num_views", "num_inplanes", "image_size", "freeze_backbone",
                      "trainable_stages", "aspect_ratios", "scales", "head_channels", "box_pose", "box_pose_crop",
                      "box_pose_per_class", "box_refine", "box_inplane_per_view", "box_refine_frame",
-                     "box_refine_features")
+                     "box_refine_features", "ssd_pose")
 # architecture keys added after version 1 files were first written, with the value older files mean
 ARCHITECTURE_DEFAULTS = {"trainable_stages": 0, "head_channels": 0, "box_pose": None, "box_pose_crop": 96,
                          "box_pose_per_class": False, "box_refine": False, "box_inplane_per_view": False,
-                         "box_refine_frame": "box", "box_refine_features": "shared"}
+                         "box_refine_frame": "box", "box_refine_features": "shared", "ssd_pose": True}
 # the checkpoints shipped in the package: <name>.pt
 SHIPPED_CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
 

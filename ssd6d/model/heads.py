@@ -1,7 +1,9 @@
 """SSD-6D prediction heads: one 3x3 convolution per feature map predicting, for each default box,
 ``C + 1`` class logits (index 0 = background), ``V`` view logits, ``R`` in-plane logits and 4 box offsets
 (``ssd6d.geometry.boxes`` encoding). The paper's heads are that one convolution (``hidden_channels=0``);
-``hidden_channels > 0`` puts a 3x3 convolution + BatchNorm + ReLU of that width before it, per map.
+``hidden_channels > 0`` puts a 3x3 convolution + BatchNorm + ReLU of that width before it, per map. With
+``pose=False`` they predict the class logits and box offsets only (a network whose views come from a box pose
+head, ``ssd6d.model.box_pose``).
 
 Outputs are flattened map by map, row-major over locations, then box: the order of
 ``ssd6d.model.priors.default_boxes``, so prediction ``a`` belongs to default box ``a``.
@@ -15,7 +17,8 @@ from torch import nn
 
 class PredictionHeads(nn.Module):
     """Per-map 3x3 convolutions. ``forward(maps)`` with ``maps[k]: (B, in_channels[k], f_k, f_k)`` returns
-    ``(cls_logits (B, A, C+1), view_logits (B, A, V), inplane_logits (B, A, R), box_offsets (B, A, 4))``."""
+    ``(cls_logits (B, A, C+1), view_logits (B, A, V), inplane_logits (B, A, R), box_offsets (B, A, 4))``,
+    the view and in-plane logits None with ``pose=False``."""
 
     def __init__(
         self,
@@ -25,6 +28,7 @@ class PredictionHeads(nn.Module):
         num_views: int,
         num_inplanes: int,
         hidden_channels: int = 0,
+        pose: bool = True,
     ):
         super().__init__()
         if len(in_channels) != len(boxes_per_location):
@@ -33,7 +37,8 @@ class PredictionHeads(nn.Module):
             raise ValueError(
                 f"need >= 1 class, view and in-plane bin, got {num_classes}, {num_views}, {num_inplanes}"
             )
-        self.splits = (num_classes + 1, num_views, num_inplanes, 4)
+        self.pose = pose
+        self.splits = (num_classes + 1, num_views, num_inplanes, 4) if pose else (num_classes + 1, 4)
         per_box = sum(self.splits)
         def head(c: int, k: int) -> nn.Module:
             if hidden_channels <= 0:
@@ -55,4 +60,7 @@ class PredictionHeads(nn.Module):
         flat = [
             conv(x).permute(0, 2, 3, 1).reshape(x.shape[0], -1, per_box) for conv, x in zip(self.convs, maps)
         ]
-        return torch.cat(flat, dim=1).split(self.splits, dim=-1)
+        outputs = torch.cat(flat, dim=1).split(self.splits, dim=-1)
+        if not self.pose:
+            return outputs[0], None, None, outputs[1]
+        return outputs

@@ -4,8 +4,8 @@
 normalised inside with the backbone's mean/std) and returns raw tensors, no loss and no decoding:
 
     cls_logits (B, A, C+1)   index 0 = background
-    view_logits (B, A, V)
-    inplane_logits (B, A, R)
+    view_logits (B, A, V)    not with ``ssd_pose=False``
+    inplane_logits (B, A, R) not with ``ssd_pose=False``
     box_offsets (B, A, 4)    ssd6d.geometry.boxes encoding relative to ``priors(S)``
 
 with ``A = num_default_boxes(S)`` default boxes, ``priors(S)`` (A, 4) xyxy pixels in the same order.
@@ -40,6 +40,9 @@ class SSD6D(nn.Module):
     with ``box_inplane_per_view``, and with ``box_refine`` a correction of each box that the translation then
     comes from, its deltas measured from the box or the crop's square, ``box_refine_frame``, and regressed from
     the view trunk's features or a finer branch of their own, ``box_refine_features``).
+    ``ssd_pose``: the SSD heads predict views and in-plane angles too (the paper's); False, with a box pose
+    head, leaves them classes and boxes (their views are then only trained and measured, and on the stride-8
+    map their convolution costs the most of any trained layer: ``docs/benchmarks.md``).
     """
 
     # oneDNN's CPU convolutions run faster on channels-last maps (benchmarks/bench_frozen.py, docs/benchmarks.md)
@@ -61,10 +64,12 @@ class SSD6D(nn.Module):
         box_inplane_per_view: bool = False,
         box_refine_frame: str = "box",
         box_refine_features: str = "shared",
+        ssd_pose: bool = True,
     ):
         super().__init__()
-        if (box_refine or box_inplane_per_view) and box_pose is None:
-            raise ValueError("box_refine and box_inplane_per_view need a box pose head (box_pose: crop or roi)")
+        if (box_refine or box_inplane_per_view or not ssd_pose) and box_pose is None:
+            raise ValueError("box_refine, box_inplane_per_view and ssd_pose=False need a box pose head "
+                             "(box_pose: crop or roi)")
         num_maps = len(backbone.out_channels)
         if aspect_ratios is None:
             if num_maps != len(DEFAULT_ASPECT_RATIOS):
@@ -87,6 +92,7 @@ class SSD6D(nn.Module):
             num_views,
             num_inplanes,
             head_channels,
+            ssd_pose,
         )
         self.box_pose = (None if box_pose is None else
                          BoxPoseHead(backbone.out_channels, num_classes, num_views, num_inplanes, box_pose,
@@ -134,12 +140,9 @@ class SSD6D(nn.Module):
         self.backbone.feature_sizes(images.shape[-1])  # a clear error for images too small for the backbone
         maps = self.backbone_maps(images)
         cls_logits, view_logits, inplane_logits, box_offsets = self.heads(maps)
-        outputs = {
-            "cls_logits": cls_logits,
-            "view_logits": view_logits,
-            "inplane_logits": inplane_logits,
-            "box_offsets": box_offsets,
-        }
+        outputs = {"cls_logits": cls_logits, "box_offsets": box_offsets}
+        if view_logits is not None:
+            outputs["view_logits"], outputs["inplane_logits"] = view_logits, inplane_logits
         if self.box_pose is not None:
             outputs["pose_maps"] = maps[:NUM_MAPS]
             if boxes is not None:
@@ -189,14 +192,15 @@ def build_ssd6d(
     box_inplane_per_view: bool = False,
     box_refine_frame: str = "box",
     box_refine_features: str = "shared",
+    ssd_pose: bool = True,
 ) -> SSD6D:
     """An SSD6D network on backbone ``backbone`` (a name of ``ssd6d.model.BACKBONES``) for square
     ``image_size`` inputs. ``pretrained`` / ``freeze_backbone`` / ``trainable_stages`` (the last stages of a
     frozen backbone that still train) go to ``build_backbone``; the small timm
     backbones take ``image_size`` as their default size, InceptionV4 keeps 299 as its default (give
     ``image_size`` to ``priors`` explicitly); ``head_channels``, ``box_pose``, ``box_pose_crop``,
-    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view``, ``box_refine_frame`` and
-    ``box_refine_features`` as in ``SSD6D``.
+    ``box_pose_per_class``, ``box_refine``, ``box_inplane_per_view``, ``box_refine_frame``,
+    ``box_refine_features`` and ``ssd_pose`` as in ``SSD6D``.
     Raises ValueError for an input too small for the backbone."""
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {sorted(BACKBONES)}")
@@ -207,4 +211,4 @@ def build_ssd6d(
     net.feature_sizes(image_size)  # raises when the maps would vanish
     return SSD6D(net, num_classes, num_views, num_inplanes, aspect_ratios, scales, head_channels, box_pose,
                  box_pose_crop, box_pose_per_class, box_refine, box_inplane_per_view, box_refine_frame,
-                 box_refine_features)
+                 box_refine_features, ssd_pose)

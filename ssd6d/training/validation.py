@@ -4,7 +4,8 @@ Metrics (``val/`` prefix):
 - ``loss_*``: the training loss terms on the validation batches (mean over batches);
 - ``class_accuracy``, ``view_accuracy``, ``inplane_accuracy``: argmax correctness on the positive default
   boxes (the boxes matched to an instance, as in training; class over background + C, view and in-plane
-  whatever the class), and ``mean_accuracy``, their mean;
+  whatever the class; view and in-plane not for SSD heads without them, ``ssd_pose=False``), and
+  ``mean_accuracy``, their mean;
 - with a box pose head (``ssd6d.model.box_pose``): ``box_view_accuracy``, ``box_inplane_accuracy``, its argmax
   correctness on every instance at its exact box (per-view in-plane logits summed over the view probabilities,
   ``marginal_inplane_logits``), and ``mean_accuracy`` averages class and these two instead
@@ -44,14 +45,13 @@ class ValidationResult(NamedTuple):
 
 
 def positive_box_hits(outputs: dict[str, torch.Tensor], batch: TrainingBatch) -> dict[str, torch.Tensor]:
-    """Correct argmax predictions (counts) of class, view and in-plane on the positive default boxes."""
+    """Correct argmax predictions (counts) of class, view and in-plane (where the SSD heads predict them) on
+    the positive default boxes."""
     t = batch.targets
-    positive = t.positive
-    return {
-        "class_accuracy": (outputs["cls_logits"].argmax(-1) == t.labels)[positive].sum(),
-        "view_accuracy": (outputs["view_logits"].argmax(-1) == t.views)[positive].sum(),
-        "inplane_accuracy": (outputs["inplane_logits"].argmax(-1) == t.inplanes)[positive].sum(),
-    }
+    predicted = (("class", "cls_logits", t.labels), ("view", "view_logits", t.views),
+                 ("inplane", "inplane_logits", t.inplanes))
+    return {f"{name}_accuracy": (outputs[key].argmax(-1) == labels)[t.positive].sum()
+            for name, key, labels in predicted if key in outputs}
 
 
 def detection_matches(detections: BoxDetections, ground_truth: list[dict], first_image: int) -> torch.Tensor:
@@ -143,7 +143,8 @@ def validate(
         raise ValueError("validate got no batches")
     metrics = {key: value / num_batches for key, value in sums.items() if key.startswith("val/loss")}
     for key in ("class_accuracy", "view_accuracy", "inplane_accuracy"):
-        metrics[f"val/{key}"] = sums[f"val/{key}"] / max(num_positive, 1)
+        if f"val/{key}" in sums:
+            metrics[f"val/{key}"] = sums[f"val/{key}"] / max(num_positive, 1)
     pose_keys = ("view", "inplane")
     if box_pose is not None:
         pose_keys = ("box_view", "box_inplane")

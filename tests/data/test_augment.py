@@ -168,3 +168,31 @@ def test_bad_input():
         PhotometricAugment(jpeg_quality=(0, 50))
     with pytest.raises(ValueError, match="p must be in"):
         PhotometricAugment(jpeg_p=1.5)
+
+
+@pytest.mark.parametrize("chosen_only", [True, False])
+@pytest.mark.parametrize("op", ["brightness_p", "hue_p", "gamma_p", "blur_p", "noise_p"])
+def test_each_op_changes_its_share_of_the_batch_only(op, chosen_only):
+    """Run on the chosen images only (training) or as Kornia draws (the held-out scenes), an op of
+    probability 0.5 changes about half of the images and leaves the others exactly as they were."""
+    images = 0.2 + 0.6 * torch.rand(60, 3, 16, 16, generator=torch.Generator().manual_seed(3))
+    torch.manual_seed(1)
+    out = PhotometricAugment(**{**ALL_OFF, op: 0.5}, chosen_only=chosen_only)(images)
+    changed = (out - images).abs().flatten(1).amax(1) > 0
+    assert 18 <= changed.sum() <= 42
+    assert torch.equal(out[~changed], images[~changed])
+
+
+def test_both_ways_of_drawing_give_the_same_strengths():
+    """The chosen-only ops draw from Kornia's distributions: the mean change per image of the default
+    augmentation agrees with Kornia's own draws within a few standard errors (and is not zero)."""
+    images = 0.2 + 0.6 * torch.rand(8, 3, 16, 16, generator=torch.Generator().manual_seed(5))
+    changes = []
+    for chosen_only in (True, False):
+        augment = PhotometricAugment(jpeg_p=0, chosen_only=chosen_only)
+        torch.manual_seed(2)
+        per_image = [(augment(images) - images).abs().mean((1, 2, 3)) for _ in range(100)]
+        changes.append(torch.stack(per_image).flatten())
+    (new, kornia), error = changes, (changes[0].var() / 800 + changes[1].var() / 800).sqrt()
+    assert new.mean() > 0.05 and kornia.mean() > 0.05
+    assert abs(new.mean() - kornia.mean()) < 4 * error

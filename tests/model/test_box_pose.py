@@ -475,3 +475,70 @@ def test_the_pool_takes_each_views_own_best_inplane_angles():
     assert pool.view_idx.tolist() == [[4, 9]] and pool.inplane_idx.tolist() == [[1, 3]]
     pv, pr = view_logits.softmax(1)[0], inplane_logits.softmax(2)[0]
     assert torch.allclose(pool.scores[0], torch.stack([pv[4] * pr[4, 1], pv[9] * pr[9, 3]]))
+
+
+def test_ssd_heads_without_views_give_classes_and_boxes_and_are_trained_on_them_only(tmp_path):
+    """ssd_pose=False: the SSD heads' last convolutions predict C + 1 + 4 values per default box, the outputs
+    have no SSD view or in-plane logits, the loss is the full one less the SSD view terms, and the detector's
+    pool still takes its views from the box head."""
+    torch.manual_seed(0)
+    backbone = build_backbone("mobilenetv3_small_100", default_image_size=S)
+    model = SSD6D(backbone, 2, 25, 5, box_pose="crop", box_pose_crop=64, ssd_pose=False).train()
+    full = SSD6D(backbone, 2, 25, 5, box_pose="crop", box_pose_crop=64).train()
+    assert [c.out_channels for c in model.heads.convs] == [c.out_channels // (3 + 25 + 5 + 4) * (3 + 4)
+                                                          for c in full.heads.convs]
+    gt = two_instances()
+    images, targets = torch.rand(2, 3, S, S), assign_targets_batch(model.priors(S), gt)
+    outputs = model(images, [g["boxes"] for g in gt], [g["labels"] - 1 for g in gt])
+    assert "view_logits" not in outputs and "inplane_logits" not in outputs
+    num_boxes = model.num_default_boxes(S)
+    assert outputs["cls_logits"].shape[-1] == 3 and outputs["box_offsets"].shape == (2, num_boxes, 4)
+    box_targets = (torch.tensor([3, 7]), torch.tensor([2, 0]))
+    loss_fn = SSD6DLoss()
+    losses = loss_fn(outputs, targets, box_targets)
+    assert "loss_view" not in losses and "loss_inplane" not in losses
+    expected = (losses["loss_cls_pos"] + losses["loss_cls_neg"] + 1.5 * losses["loss_fit"]
+                + 2.5 * losses["loss_box_view"] + 1.5 * losses["loss_box_inplane"])
+    assert math.isclose(float(losses["total"].detach()), float(expected.detach()), rel_tol=1e-6)
+    with_views = {**outputs, "view_logits": torch.zeros(2, num_boxes, 25),
+                  "inplane_logits": torch.zeros(2, num_boxes, 5)}
+    uniform = loss_fn(with_views, targets, box_targets)  # uniform SSD views: log 25 and log 5 per positive
+    added = float((uniform["total"] - losses["total"]).detach())
+    assert math.isclose(added, 2.5 * math.log(25) + 1.5 * math.log(5), rel_tol=1e-5)
+    losses["total"].backward()
+    assert all(p.grad is not None for p in model.heads.parameters())
+    with pytest.raises(ValueError, match="box pose head"):
+        SSD6D(backbone, 2, 25, 5, ssd_pose=False)
+
+    views, inplanes = view_sphere(1), inplane_angles(-30, 30, 15)
+    meshes = {3: object_model_from_mesh(3, trimesh.creation.box(extents=(0.1, 0.06, 0.04))),
+              7: object_model_from_mesh(7, trimesh.creation.box(extents=(0.08, 0.05, 0.03)))}
+    K = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    config = DecoderConfig(score_threshold=0.0, top_k=4, top_views=3, top_inplanes=1, off_axis=False,
+                           cache_dir=str(tmp_path))
+    detector = HypothesisDetector(model.eval(), [3, 7], meshes, views, inplanes, config, K_default=K,
+                                  image_size=S)
+    dets = detector.detect(torch.rand(1, 3, 480, 640))[0]
+    assert len(dets) == 4 and dets.pool_R.shape[1] == 3
+    with pytest.raises(ValueError, match="view_logits"):  # the SSD heads' views are needed without a box head
+        detector.decoder.decode({k: v for k, v in outputs.items() if k in ("cls_logits", "box_offsets")},
+                                K, (640, 480))
+
+
+def test_ssd_heads_without_views_round_trip_through_a_checkpoint(tmp_path):
+    from ssd6d.model.checkpoint import complete_model_config, load_checkpoint, save_checkpoint
+
+    config = {"backbone": "mobilenetv3_small_100", "num_classes": 2, "num_views": 25, "num_inplanes": 5,
+              "image_size": S, "box_pose": "crop", "box_pose_crop": 64, "ssd_pose": False}
+    meta = {"obj_ids": [1, 2], "view_level": 1, "hemisphere": True, "inplane_min_deg": -30.0,
+            "inplane_max_deg": 30.0, "inplane_step_deg": 15.0, "image_size": S,
+            "K": [[80.0, 0, 48], [0, 80.0, 48], [0, 0, 1]], "width": S, "height": S, "dataset_root": "/toy"}
+    torch.manual_seed(0)
+    model = build_ssd6d(**config).eval()
+    loaded, _ = load_checkpoint(save_checkpoint(tmp_path / "heads.pt", model, config, meta))
+    images = torch.rand(1, 3, S, S)
+    with torch.no_grad():
+        saved, restored = model(images), loaded(images)
+    assert "view_logits" not in restored
+    assert torch.allclose(restored["cls_logits"], saved["cls_logits"], atol=1e-6)
+    assert complete_model_config({k: v for k, v in config.items() if k != "ssd_pose"})["ssd_pose"] is True

@@ -103,3 +103,30 @@ def test_recall_by_visible_fraction_counts_each_bin_on_its_own():
     assert (m["val/recall_visib_0-0.5"], m["val/recall_visib_0.5-0.8"], m["val/recall_visib_0.8-1"]) == (0.0, 1.0, 1.0)
     plain = CollateWithTargets(PRIORS)(SAMPLES)  # no visible fractions given: no such recall reported
     assert not any(key.startswith("val/recall_visib") for key in run(oracle_outputs(plain.targets), plain).metrics)
+
+
+class FixedBoxHeadOutputs(FixedOutputs):
+    """SSD heads of classes and boxes only (``ssd_pose=False``) and a box pose head that gives each instance
+    the given (view, in-plane) logits."""
+
+    box_pose = type("BoxHead", (), {"reference_boxes": staticmethod(lambda boxes: boxes)})()
+
+    def __init__(self, outputs, views, inplanes):
+        super().__init__(outputs)
+        self.views, self.inplanes = views, inplanes
+
+    def forward(self, images, boxes=None, classes=None):
+        return {**self.outputs, "box_view_logits": 10.0 * F.one_hot(self.views, V).float(),
+                "box_inplane_logits": 10.0 * F.one_hot(self.inplanes, R).float()}
+
+
+def test_ssd_heads_without_views_are_scored_on_classes_and_the_box_heads_views(batch):
+    outputs = {k: v for k, v in oracle_outputs(batch.targets).items() if k in ("cls_logits", "box_offsets")}
+    views = torch.cat([s["views"] for s in SAMPLES])
+    inplanes = torch.cat([s["inplanes"] for s in SAMPLES])
+    model = FixedBoxHeadOutputs(outputs, (views + torch.tensor([0, 1, 0])) % V, inplanes)  # one view wrong
+    m = validate(model, [batch], PRIORS, SSD6DLoss(), obj_ids=[3, 7], device=torch.device("cpu")).metrics
+    assert "val/view_accuracy" not in m and "val/inplane_accuracy" not in m and "val/loss_view" not in m
+    assert m["val/class_accuracy"] == m["val/box_inplane_accuracy"] == m["val/f1"] == 1.0
+    assert m["val/box_view_accuracy"] == pytest.approx(2 / 3)
+    assert m["val/mean_accuracy"] == pytest.approx((1 + 2 / 3 + 1) / 3)
