@@ -44,6 +44,8 @@ model:
   head_channels: 128
   box_pose: crop         # the pool's views from each box cut out at 96 px (ssd6d.model.box_pose): validation view
                          # accuracy 0.17 -> 0.42 (docs/view_accuracy.md)
+  ssd_pose: false        # so the SSD heads predict classes and boxes only: a step 16 % cheaper, the same figures
+                         # at 1400 steps within their spread (docs/view_accuracy.md, 2026-12-25)
 
 # Sized for two CPU cores: one intra-op thread for the step, the other core composes the next batch (and a
 # loader worker renders the validation scenes once). With two threads each step waits on a busy core.
