@@ -53,8 +53,8 @@ def hard_negative_mask(
 class SSD6DLoss(nn.Module):
     """``forward(predictions, targets)`` with the ``SSD6D`` output dict (B, A, ...) and stacked ``Targets``
     (B, A) returns ``total`` and its unweighted, N-normalised parts ``loss_cls_pos``, ``loss_cls_neg``,
-    ``loss_fit``, ``loss_view``, ``loss_inplane``, plus ``num_pos`` (long); ``total = loss_cls_pos +
-    loss_cls_neg + alpha loss_fit + beta loss_view + gamma loss_inplane``."""
+    ``loss_fit``, ``loss_view``, ``loss_inplane`` (these two where the SSD heads predict views), plus ``num_pos``
+    (long); ``total = loss_cls_pos + loss_cls_neg + alpha loss_fit + beta loss_view + gamma loss_inplane``."""
 
     def __init__(
         self,

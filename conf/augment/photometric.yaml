@@ -20,3 +20,5 @@ noise_std: 0.02
 noise_p: 0.5
 jpeg_quality: [30, 95]     # JPEG quality range (1..100, lower = stronger block artefacts), applied last
 jpeg_p: 0.3
+chosen_only: true          # each op runs on the images it is applied to only (Kornia runs it on the whole batch and
+                           # keeps each image's result by the probability: the same draws' distribution at 30 % more cost)

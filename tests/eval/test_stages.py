@@ -195,9 +195,10 @@ def test_diagnose_with_a_first_hypothesis_verification_reports_chosen_equal_to_t
 
     real = pipeline.refine_and_select
     monkeypatch.setattr(pipeline, "refine_and_select", first_hypothesis)
-    # coarse templates (42 views, not 642): what is checked is which pose is chosen, not how well it aligns
+    # coarse templates (42 views, not 642): what is checked is which pose is chosen, not how well it aligns;
+    # 16 boxes a frame, so that a 4-step network's boxes hit a target at all
     records = diagnose(demo_run, tmp_path, "refine=rgb", "refine.depth_search=0", "refine.rgb.n_rounds=1",
-                       "refine.templates.view_level=1")["records"]
+                       "refine.templates.view_level=1", "infer.top_k=16")["records"]
     detected = [r for r in records if r.detected]
     assert detected, "the tiny run detects nothing at threshold 0"
     for r in detected:

@@ -383,7 +383,7 @@ def test_build_ssd6d_and_checkpoints_carry_trainable_stages(tmp_path):
     assert loaded.backbone.frozen and loaded.backbone.trainable_stages == 0
     later = {"head_channels": 0, "box_pose": None, "box_pose_crop": 96, "box_pose_per_class": False,
              "box_refine": False, "box_inplane_per_view": False, "box_refine_frame": "box",
-             "box_refine_features": "shared"}  # keys added after
+             "box_refine_features": "shared", "ssd_pose": True}  # keys added after
     # trainable_stages
     assert complete_model_config(old_config) == dict(old_config, trainable_stages=0, **later)
     assert complete_model_config(config) == dict(config, **later)
